@@ -1,0 +1,294 @@
+"""Pydantic models of the YAML configuration (one robot per file in `configs/`).
+
+Units are SI throughout: metres, radians (angles in the file are in degrees where the key
+says `_deg`), seconds, newtons. Frames follow SPEC.md §2: `world` is the torso frame
+(x forward, y left, z up). Every model forbids unknown keys so that a typo is reported
+instead of silently ignored.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import numpy as np
+import pinocchio as pin
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Vec7 = Annotated[list[float], Field(min_length=7, max_length=7)]
+PosFloat = Annotated[float, Field(gt=0)]
+NonNegFloat = Annotated[float, Field(ge=0)]
+Port = Annotated[int, Field(ge=0, le=65535)]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class PoseConfig(Strict):
+    """A rigid transform: translation `p` [m] and roll-pitch-yaw `rpy_deg` [deg].
+
+    The rotation is R = Rz(yaw) · Ry(pitch) · Rx(roll) (pinocchio's `rpyToMatrix`).
+    """
+
+    p: Vec3 = [0.0, 0.0, 0.0]
+    rpy_deg: Vec3 = [0.0, 0.0, 0.0]
+
+    def rotation(self) -> np.ndarray:
+        return pin.rpy.rpyToMatrix(*np.deg2rad(self.rpy_deg))
+
+    def se3(self) -> pin.SE3:
+        return pin.SE3(self.rotation(), np.asarray(self.p, dtype=float))
+
+
+class BoxConfig(Strict):
+    """An axis-aligned box in the world frame [m]."""
+
+    min: Vec3
+    max: Vec3
+
+    @model_validator(mode="after")
+    def _ordered(self) -> BoxConfig:
+        if any(lo >= hi for lo, hi in zip(self.min, self.max, strict=True)):
+            raise ValueError(
+                f"min must be below max on every axis, got min={self.min} max={self.max}"
+            )
+        return self
+
+
+class ArmConfig(Strict):
+    """One Franka arm mounted on the torso."""
+
+    base: PoseConfig
+    """`T_world_ab`: the arm base (panda_link0) in the world frame (tilted on CURI)."""
+    home_q: Vec7
+    """Home joint configuration [rad]: gripper above the table, pointing down."""
+    workspace: BoxConfig
+    """Targets are clipped to this box (world frame) [m]."""
+
+
+class LimitsConfig(Strict):
+    """Franka joint limits used by the controller and the simulation."""
+
+    tau_max: Vec7 = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]
+    """Joint torque limits [Nm]."""
+    tau_rate_max: PosFloat = 1000.0
+    """Torque rate limit [Nm/s]."""
+    qd_max: Vec7 = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
+    """Joint velocity limits [rad/s]."""
+    q_margin: NonNegFloat = 0.05
+    """Margin kept inside the URDF position limits [rad]."""
+
+
+class CameraConfig(Strict):
+    """A pinhole camera: vertical field of view [deg] and resolution [px]."""
+
+    fovy_deg: Annotated[float, Field(gt=1, lt=179)] = 60.0
+    width: Annotated[int, Field(ge=16, le=8192)] = 640
+    height: Annotated[int, Field(ge=16, le=8192)] = 480
+
+
+class NeckConfig(Strict):
+    """Neck on top of the torso: a pan (about z) and a tilt (about y) joint, then the eyes."""
+
+    base: PoseConfig = PoseConfig(p=[0.0, 0.0, 1.45])
+    """`T_world_nb`: the neck base in the world frame."""
+    home_pan_tilt_deg: Vec2 = [0.0, 40.0]
+    """Neck joint angles at start [deg]; positive tilt looks down."""
+    eye_offset: Vec3 = [0.08, 0.0, 0.12]
+    """Centre of the stereo pair in the neck-end frame [m]."""
+    baseline: PosFloat = 0.12
+    """Distance between the two eye cameras [m]."""
+    eye_camera: CameraConfig = CameraConfig(fovy_deg=70.0, width=640, height=480)
+
+
+class TableConfig(Strict):
+    """The table in front of the robot and the objects on it."""
+
+    center: Vec3 = [0.6, 0.0, 0.375]
+    """Centre of the table box in the world frame [m]."""
+    size: Vec3 = [0.7, 1.2, 0.75]
+    """Full extents of the table box [m]; the top is at center.z + size.z / 2."""
+
+
+class SimConfig(Strict):
+    """MuJoCo simulation settings."""
+
+    timestep: PosFloat = 0.001
+    """Physics time step [s] (1 kHz)."""
+    table: TableConfig = TableConfig()
+
+
+class RobotConfig(Strict):
+    name: str = "curi_sim"
+    backend: Literal["mujoco"] = "mujoco"
+    urdf: str | None = None
+    """Path to the Panda URDF; null = the one shipped in `example-robot-data`."""
+    arms: dict[Literal["left", "right"], ArmConfig]
+    reach: PosFloat = 0.855
+    """r_C: the Franka reach measured from joint 2 [m]."""
+    limits: LimitsConfig = LimitsConfig()
+    neck: NeckConfig = NeckConfig()
+    wrist_camera: CameraConfig = CameraConfig(fovy_deg=58.0, width=424, height=240)
+    sim: SimConfig = SimConfig()
+
+    @model_validator(mode="after")
+    def _both_arms(self) -> RobotConfig:
+        missing = {"left", "right"} - set(self.arms)
+        if missing:
+            raise ValueError(f"both arms must be configured, missing {sorted(missing)}")
+        return self
+
+
+class OperatorConfig(Strict):
+    """The operator's body profile (paper Eq. 1)."""
+
+    arm_length: PosFloat = 0.62
+    """r_H: shoulder to wrist [m]."""
+    shoulder_distance: PosFloat = 0.38
+    """d_H: distance between the two shoulder joints [m]."""
+
+
+class RetargetConfig(Strict):
+    """Coarse-to-fine retargeting (SPEC.md §3)."""
+
+    mode: Literal["natural", "coarse_to_fine", "relative"] = "coarse_to_fine"
+    s1: NonNegFloat = 1.0
+    """In-plane (ee z) rotation rate at full horizontal stick deflection [rad/s]."""
+    s2: NonNegFloat = 1.0
+    """Pitch (ee y) rotation rate at full vertical stick deflection [rad/s]."""
+    recovery_rate: PosFloat = 1.5
+    """ω_rec: angular speed of the SLERP back to natural alignment [rad/s]."""
+    snap_angle: PosFloat = 0.02
+    """Below this remaining angle the recovery snaps to natural alignment [rad]."""
+    max_linear_speed: PosFloat = 1.0
+    """Bound on the target's linear speed while tracking [m/s]."""
+    max_angular_speed: PosFloat = 3.0
+    """Bound on the target's angular speed while tracking [rad/s]."""
+    engage_linear_speed: PosFloat = 0.25
+    """Bound on the linear speed while converging to the hand after (re-)engagement [m/s]."""
+    engage_angular_speed: PosFloat = 1.0
+    """Bound on the angular speed while converging after (re-)engagement [rad/s]."""
+    converge_tolerance: PosFloat = 0.005
+    """Convergence after engagement ends once within this distance [m] (and snap_angle)."""
+    R_hand_ee: PoseConfig = PoseConfig(rpy_deg=[180.0, 0.0, 0.0])
+    """Constant hand → gripper alignment (only its rotation is used): the hand's pointing
+    direction (-z of the hand segment in the neutral pose) maps to the approach direction."""
+    relative_scale: PosFloat | None = None
+    """Scale of hand displacements in relative mode; null = the natural-mode s per axis."""
+
+
+class ControllerMappingConfig(Strict):
+    """How VR-controller fields map to commands (SPEC.md §7)."""
+
+    trigger_on: Annotated[float, Field(ge=0, le=1)] = 0.6
+    trigger_off: Annotated[float, Field(ge=0, le=1)] = 0.4
+    grip_close: Annotated[float, Field(ge=0, le=1)] = 0.5
+    stick_deadzone: Annotated[float, Field(ge=0, lt=1)] = 0.1
+    view_toggle: Literal["primary", "secondary", "stick_click"] = "primary"
+    engage_toggle: Literal["primary", "secondary", "stick_click"] = "secondary"
+
+    @model_validator(mode="after")
+    def _consistent(self) -> ControllerMappingConfig:
+        if self.trigger_off > self.trigger_on:
+            raise ValueError(
+                f"trigger_off ({self.trigger_off}) must not exceed trigger_on ({self.trigger_on})"
+            )
+        if self.view_toggle == self.engage_toggle:
+            raise ValueError(
+                f"view_toggle and engage_toggle must be different buttons, both are "
+                f"'{self.view_toggle}'"
+            )
+        return self
+
+
+class ControlConfig(Strict):
+    """MPC impedance controller (SPEC.md §4)."""
+
+    rate_hz: Annotated[float, Field(ge=50, le=2000)] = 500.0
+    stiffness_translation: Vec3 = [400.0, 400.0, 400.0]
+    """Cartesian stiffness per axis [N/m] (world axes)."""
+    stiffness_rotation: Vec3 = [30.0, 30.0, 30.0]
+    """Rotational stiffness per axis [Nm/rad]."""
+    damping_ratio: PosFloat = 1.0
+    """ζ of the impedance model; 1 = critically damped."""
+    horizon: Annotated[int, Field(ge=1, le=20)] = 5
+    """Number of MPC steps."""
+    horizon_dt: PosFloat = 0.01
+    """Step of the MPC prediction [s]."""
+    posture_weight: NonNegFloat = 1.0
+    """Weight of the null-space posture task (held at `home_q`)."""
+    posture_stiffness: NonNegFloat = 20.0
+    """Stiffness of the posture task [1/s²]."""
+    contact_force_max: PosFloat = 20.0
+    """Bound on the impedance (contact) force [N]."""
+    contact_torque_max: PosFloat = 3.0
+    """Bound on the impedance (contact) torque [Nm]."""
+    time_limit: PosFloat = 0.0008
+    """OSQP time limit per solve [s]."""
+    gripper_open_width: PosFloat = 0.08
+    """Finger opening commanded when the gripper is open [m]."""
+
+
+class NetworkConfig(Strict):
+    """Sockets (SPEC.md §7, §8)."""
+
+    host: str = "127.0.0.1"
+    """Address the UDP sockets bind to."""
+    pose_port: Port = 9763
+    controller_port: Port = 9764
+    zmq_pub: str = "tcp://127.0.0.1:5556"
+    allowlist: list[str] = []
+    """Source addresses accepted; empty = any (still locked to the first sender)."""
+    source_lock_timeout: PosFloat = 1.0
+    """A locked stream is released after its sender has been silent this long [s]."""
+    max_datagram: Annotated[int, Field(ge=64, le=65507)] = 8192
+    """Longer datagrams are dropped and counted [bytes]."""
+
+
+class VisConfig(Strict):
+    """Situated wrist views (SPEC.md §6)."""
+
+    layout: Literal["situated", "static", "none"] = "situated"
+    f_w: PosFloat = 0.5
+    """Focal length of the wrist-view plane in the Unity eye frame [m]; must be < f_e."""
+    f_e: PosFloat = 1.0
+    """Focal length at which the client draws the primary eye view [m]."""
+    offset: Vec2 = [0.08, 0.06]
+    """In-plane offset of the view from the anchor (Unity x right, y up) [m]."""
+    scale: PosFloat = 0.12
+    """Width of the drawn wrist view on the plane [m]."""
+    fixed_u: dict[Literal["left", "right"], Vec2] = {"left": [-0.2, -0.12], "right": [0.2, -0.12]}
+    """View centres of the static layout on the wrist-view plane [m]."""
+    rate_hz: Annotated[float, Field(ge=1, le=200)] = 30.0
+
+    @model_validator(mode="after")
+    def _focal(self) -> VisConfig:
+        if not self.f_w < self.f_e:
+            raise ValueError(f"f_w ({self.f_w}) must be smaller than f_e ({self.f_e})")
+        return self
+
+
+class ServiceConfig(Strict):
+    """Service-level timing."""
+
+    input_timeout: PosFloat = 0.1
+    """No valid pose for an arm for longer than this → that arm holds [s]."""
+    status_period: PosFloat = 2.0
+    """Period of the one-line status print [s]."""
+    realtime: bool = True
+    """Step the simulation against the wall clock (False: as fast as possible)."""
+
+
+class CafeConfig(Strict):
+    """The whole configuration file."""
+
+    robot: RobotConfig
+    operator: OperatorConfig = OperatorConfig()
+    retarget: RetargetConfig = RetargetConfig()
+    controller: ControllerMappingConfig = ControllerMappingConfig()
+    control: ControlConfig = ControlConfig()
+    network: NetworkConfig = NetworkConfig()
+    vis: VisConfig = VisConfig()
+    service: ServiceConfig = ServiceConfig()

@@ -1,0 +1,157 @@
+"""Config loading, derived values and the `cafe config show` command."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from cafe.config import DEFAULT_CONFIG, derive, load_config, scale_vector
+from cafe.errors import ConfigError
+
+
+def test_shipped_config_is_the_full_system(cfg):
+    assert cfg.retarget.mode == "coarse_to_fine"
+    assert cfg.vis.layout == "situated"
+
+
+@pytest.mark.parametrize(
+    ("r_C", "r_H", "d_C", "d_H", "expected"),
+    [
+        pytest.param(
+            0.855, 0.62, 0.693, 0.38, [0.855 / 0.62, 0.693 / 0.38, 0.855 / 0.62], id="dC/dH>rC/rH"
+        ),
+        pytest.param(0.855, 0.62, 0.40, 0.38, [0.855 / 0.62] * 3, id="dC/dH<rC/rH"),
+        pytest.param(0.8, 0.8, 0.5, 0.5, [1.0, 1.0, 1.0], id="equal"),
+        pytest.param(
+            0.855, 0.55, 1.2, 0.30, [0.855 / 0.55, 4.0, 0.855 / 0.55], id="small-operator"
+        ),
+    ],
+)
+def test_scale_vector_eq1(r_C, r_H, d_C, d_H, expected):
+    np.testing.assert_allclose(scale_vector(r_C, r_H, d_C, d_H), expected, rtol=1e-12)
+
+
+def test_derived_frames(cfg, derived):
+    for side in ("left", "right"):
+        fr = derived.arms[side]
+        # w axes are aligned with the world; w is the joint-2 centre, 0.333 m up link0 z.
+        np.testing.assert_allclose(fr.T_world_w.rotation, np.eye(3), atol=1e-12)
+        z_ab = fr.T_world_ab.rotation[:, 2]
+        np.testing.assert_allclose(
+            fr.T_world_w.translation, fr.T_world_ab.translation + 0.333 * z_ab, atol=1e-12
+        )
+    d_C = np.linalg.norm(
+        derived.arms["left"].T_world_w.translation - derived.arms["right"].T_world_w.translation
+    )
+    assert derived.d_C == pytest.approx(d_C)
+    assert derived.s[1] == pytest.approx(max(derived.s[0], d_C / cfg.operator.shoulder_distance))
+
+
+def _write(tmp_path: Path, mutate) -> Path:
+    data = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    mutate(data)
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _set(path, value):
+    def mutate(data):
+        node = data
+        for key in path[:-1]:
+            node = node[key]
+        node[path[-1]] = value
+
+    return mutate
+
+
+BROKEN = [
+    pytest.param(
+        _set(["retarget", "mode"], "fast"),
+        ["retarget.mode", "'fast'", "coarse_to_fine"],
+        id="bad-enum",
+    ),
+    pytest.param(
+        _set(["robot", "arms", "left", "home_q"], [0.0, 1.0]),
+        ["robot.arms.left.home_q", "7"],
+        id="short-vector",
+    ),
+    pytest.param(
+        _set(["operator", "arm_length"], -0.6),
+        ["operator.arm_length", "greater than 0", "-0.6"],
+        id="negative",
+    ),
+    pytest.param(
+        _set(["network", "pose_prot"], 9000),
+        ["network.pose_prot", "allowed keys", "pose_port"],
+        id="typo-key",
+    ),
+    pytest.param(_set(["vis", "f_w"], 2.0), ["vis", "f_w", "f_e"], id="fw-not-below-fe"),
+    pytest.param(
+        _set(["controller", "trigger_off"], 0.9),
+        ["controller", "trigger_off", "trigger_on"],
+        id="hysteresis",
+    ),
+    pytest.param(lambda d: d["robot"].pop("arms"), ["robot.arms", "missing"], id="missing-key"),
+]
+
+
+@pytest.mark.parametrize(("mutate", "needles"), BROKEN)
+def test_broken_config_gives_one_line(tmp_path, mutate, needles):
+    path = _write(tmp_path, mutate)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    msg = str(info.value)
+    assert "\n" not in msg
+    for needle in needles:
+        assert needle in msg, msg
+
+
+def test_invalid_yaml_names_the_line(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("robot:\n  arms: [1, 2\n")
+    with pytest.raises(ConfigError, match="line"):
+        load_config(path)
+
+
+def _cafe(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "cafe.cli", *args], capture_output=True, text=True, timeout=120
+    )
+
+
+def test_config_show_json_on_shipped_config(cfg, derived):
+    res = _cafe("config", "show", "--json", "--config", str(DEFAULT_CONFIG))
+    assert res.returncode == 0, res.stderr
+    data = json.loads(res.stdout)
+    np.testing.assert_allclose(data["derived"]["s"], derived.s, atol=1e-6)
+    assert data["derived"]["d_C"] == pytest.approx(derived.d_C, abs=1e-6)
+    assert set(data["derived"]["arms"]["left"]) >= {"T_ab_w", "T_world_ab", "T_world_w"}
+    assert data["retarget"]["mode"] == "coarse_to_fine"
+
+
+@pytest.mark.parametrize(("mutate", "needles"), BROKEN[:5])
+def test_config_show_broken_exits_2_without_traceback(tmp_path, mutate, needles):
+    path = _write(tmp_path, mutate)
+    res = _cafe("config", "show", "--config", str(path))
+    assert res.returncode == 2
+    assert "Traceback" not in res.stderr
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    assert needles[0] in lines[0]
+
+
+def test_missing_file(tmp_path):
+    res = _cafe("config", "show", "--config", str(tmp_path / "nope.yaml"))
+    assert res.returncode == 2 and "cannot read" in res.stderr
+
+
+def test_derive_with_other_operator(cfg):
+    from cafe.config.models import OperatorConfig
+
+    der = derive(cfg, OperatorConfig(arm_length=0.7, shoulder_distance=0.45))
+    assert der.s[0] == pytest.approx(cfg.robot.reach / 0.7)
