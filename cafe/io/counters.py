@@ -1,0 +1,37 @@
+"""Input counters shared by the intake tasks and published in the `state` message."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+
+@dataclass(slots=True)
+class Counters:
+    """Datagram counters [count]. The first five are the SPEC §7 `state.counters` fields.
+
+    A datagram is counted exactly once in `pose_ok`/`pose_bad`/`pose_ignored` (or the
+    controller pair) or in `rejected_sources`; `oversized` and `mvn_partial_dropped` are
+    extra detail (an oversized datagram is also counted as bad).
+    """
+
+    pose_ok: int = 0
+    """Pose datagrams that produced a complete, valid sample (an MVN datagram that only
+    completes part of a sample is counted as ok when it is accepted into the reassembler)."""
+    pose_bad: int = 0
+    """Malformed, truncated, oversized, wrong-version or non-finite pose datagrams."""
+    controller_ok: int = 0
+    controller_bad: int = 0
+    rejected_sources: int = 0
+    """Datagrams dropped by source locking or the allowlist (both streams)."""
+    pose_ignored: int = 0
+    """Well-formed MVN messages of another type (MXTP01, MXTP13, ...) or character."""
+    oversized: int = 0
+    """Datagrams longer than `network.max_datagram` (both streams; also counted as bad)."""
+    mvn_partial_dropped: int = 0
+    """Incomplete multi-datagram MVN samples evicted from the reassembler."""
+    mvn_stale: int = 0
+    """MVN datagrams of a sample older than the last delivered one (dropped)."""
+
+    def as_dict(self) -> dict[str, int]:
+        """All counters as a plain dict (for the `state` message)."""
+        return asdict(self)

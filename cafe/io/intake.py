@@ -1,0 +1,100 @@
+"""Per-datagram intake pipelines: source lock → size → decode → count (SPEC.md §8).
+
+Pure and synchronous: the service's UDP tasks call `handle(data, addr, now)` for every
+datagram and use what it returns; nothing here raises on bad input.
+"""
+
+from __future__ import annotations
+
+from cafe.config.models import ControllerMappingConfig, NetworkConfig
+from cafe.errors import ProtocolError
+from cafe.io.controller import ControllerMapper, decode_controller
+from cafe.io.counters import Counters
+from cafe.io.datagram import OversizedDatagram
+from cafe.io.pose import PoseDecoder
+from cafe.io.samples import Ignored, Pending, PoseSample, Side
+from cafe.io.source_lock import SourceLock
+from cafe.types import ControllerSide
+
+
+def _count_bad(counters: Counters, exc: Exception, kind: str) -> str:
+    if isinstance(exc, OversizedDatagram):
+        counters.oversized += 1
+    if kind == "pose":
+        counters.pose_bad += 1
+    else:
+        counters.controller_bad += 1
+    return str(exc) if isinstance(exc, ProtocolError) else f"internal: {type(exc).__name__}"
+
+
+class PoseIntake:
+    """The pose stream (port 9763): returns a complete `PoseSample` or None."""
+
+    def __init__(self, network: NetworkConfig, counters: Counters | None = None) -> None:
+        self.counters = counters if counters is not None else Counters()
+        self.lock = SourceLock(network.allowlist, network.source_lock_timeout)
+        self.decoder = PoseDecoder(network.max_datagram)
+        self._generation = 0
+        self.last_error: str | None = None
+        """Reason of the newest bad datagram (for the status line)."""
+
+    def handle(self, data, addr, now: float) -> PoseSample | None:
+        """One datagram from `addr` = (host, port) arriving at monotonic `now` [s]."""
+        c = self.counters
+        if not self.lock.accept(addr, now):
+            c.rejected_sources += 1
+            return None
+        if self.lock.generation != self._generation:  # a new sender took the stream
+            self._generation = self.lock.generation
+            self.decoder.reset()
+        try:
+            result = self.decoder.decode(data, now)
+        except Exception as exc:  # noqa: BLE001 — bad input must never crash the service
+            self.last_error = _count_bad(c, exc, "pose")
+            result = None
+        finally:
+            c.mvn_partial_dropped = self.decoder.reassembler.dropped_partial
+            c.mvn_stale = self.decoder.reassembler.stale
+        if result is None:
+            return None
+        if isinstance(result, Ignored):
+            c.pose_ignored += 1
+            return None
+        c.pose_ok += 1
+        if isinstance(result, Pending):
+            return None
+        return result
+
+
+class ControllerIntake:
+    """The controller stream (port 9764): returns the mapped sides present, or None."""
+
+    def __init__(
+        self,
+        network: NetworkConfig,
+        mapping: ControllerMappingConfig,
+        counters: Counters | None = None,
+    ) -> None:
+        self.counters = counters if counters is not None else Counters()
+        self.lock = SourceLock(network.allowlist, network.source_lock_timeout)
+        self.mapper = ControllerMapper(mapping)
+        self.max_datagram = network.max_datagram
+        self._generation = 0
+        self.last_error: str | None = None
+
+    def handle(self, data, addr, now: float) -> dict[Side, ControllerSide] | None:
+        """One datagram from `addr` = (host, port) arriving at monotonic `now` [s]."""
+        c = self.counters
+        if not self.lock.accept(addr, now):
+            c.rejected_sources += 1
+            return None
+        if self.lock.generation != self._generation:
+            self._generation = self.lock.generation
+            self.mapper.reset()
+        try:
+            sample = decode_controller(data, now, self.max_datagram)
+        except Exception as exc:  # noqa: BLE001
+            self.last_error = _count_bad(c, exc, "controller")
+            return None
+        c.controller_ok += 1
+        return self.mapper.update(sample)

@@ -1,0 +1,61 @@
+"""Native JSON pose datagrams (for custom forwarders) — SPEC.md §7.
+
+    {"v": 1, "seq": int, "t": float_s,
+     "left":  {"p": [x, y, z], "q": [w, x, y, z]},
+     "right": {"p": [x, y, z], "q": [w, x, y, z]}}
+
+UTF-8, one object per datagram; poses are already in the shoulder frames `sh_i`
+(p [m], q unit quaternion). Either hand may be missing (absent or null). Unknown keys
+are allowed; known keys are strictly checked and every present hand must pass
+`validate_pose`, otherwise the whole datagram is rejected.
+"""
+
+from __future__ import annotations
+
+from cafe.errors import ProtocolError
+from cafe.io.jsonfields import (
+    check_version,
+    dumps_compact,
+    get_float,
+    get_int,
+    get_side,
+    get_vector,
+    loads_object,
+)
+from cafe.io.samples import SIDES, PoseSample
+from cafe.retarget.validate import validate_pose
+from cafe.types import HandPose
+
+
+def decode_native_pose(data, t_arrival: float = 0.0, max_size: int | None = None) -> PoseSample:
+    """Decode one native JSON pose datagram; raises `ProtocolError` if it is not valid."""
+    obj = loads_object(data, max_size)
+    check_version(obj)
+    seq = get_int(obj, "seq")
+    t = get_float(obj, "t")
+    poses = {}
+    for side in SIDES:
+        hand = get_side(obj, side)
+        if hand is None:
+            continue
+        ok = validate_pose(get_vector(hand, "p", 3), get_vector(hand, "q", 4))
+        if ok is None:
+            raise ProtocolError(f"{side} hand pose rejected by validation")
+        poses[side] = HandPose(ok[0], ok[1], t_arrival)
+    return PoseSample(seq, t, poses, "native", t_arrival)
+
+
+def encode_native_pose(seq: int, t: float, poses: dict) -> bytes:
+    """Encode hand poses in sh_i as a native JSON datagram.
+
+    `poses` maps "left"/"right" → `HandPose` or (p [m], q [w, x, y, z]); a missing side is
+    left out. Raises `ProtocolError` for non-finite values.
+    """
+    obj: dict = {"v": 1, "seq": int(seq), "t": float(t)}
+    for side in SIDES:
+        if side not in poses:
+            continue
+        pose = poses[side]
+        p, q = (pose.p, pose.q) if isinstance(pose, HandPose) else pose
+        obj[side] = {"p": [float(x) for x in p], "q": [float(x) for x in q]}
+    return dumps_compact(obj)
