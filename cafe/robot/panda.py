@@ -19,6 +19,8 @@ from cafe.errors import ModelError
 ARM_JOINTS: tuple[str, ...] = tuple(f"panda_joint{k}" for k in range(1, 8))
 FINGER_JOINTS: tuple[str, ...] = ("panda_finger_joint1", "panda_finger_joint2")
 TCP_FRAME = "panda_hand_tcp"
+FINGER_OPEN_Q = 0.04
+"""Position of each finger joint when the gripper is fully open [m] (width 0.08 m)."""
 JOINT2 = "panda_joint2"
 
 
@@ -55,22 +57,48 @@ def panda_mesh_dir() -> Path:
     return robot_data_dir() / "robots" / "panda_description" / "meshes"
 
 
-def load_arm_model(T_world_ab: pin.SE3, urdf: str | None = None) -> pin.Model:
-    """A 7-DoF pinocchio model of one Panda (fingers locked open at 0), expressed in the
-    world frame: its base (panda_link0) is placed at `T_world_ab`, gravity is -z world.
+def load_arm_model(
+    T_world_ab: pin.SE3, urdf: str | None = None, finger_q: float = FINGER_OPEN_Q
+) -> pin.Model:
+    """A 7-DoF pinocchio model of one Panda, expressed in the world frame: its base
+    (panda_link0) is placed at `T_world_ab`, gravity is -z world.
 
-    The fingers' inertia stays attached to the hand, so the dynamics match a simulation in
-    which the fingers are position-controlled.
+    The fingers are locked at `finger_q` [m] each (0 = closed, 0.04 = fully open, the
+    default and the simulation's home state) and their inertia stays attached to the hand,
+    so the dynamics match a simulation in which the fingers are position-controlled. The
+    two fingers move symmetrically, so their combined centre of mass (hence the gravity
+    torques) does not depend on `finger_q`; only the mass matrix changes, by at most
+    2 · 0.015 kg · (0.04 m)² ≈ 5e-5 kg m².
     """
     full = pin.buildModelFromUrdf(str(panda_urdf_path(urdf)))
     lock = [full.getJointId(name) for name in FINGER_JOINTS if full.existJointName(name)]
-    model = pin.buildReducedModel(full, lock, pin.neutral(full))
+    q_lock = pin.neutral(full)
+    for jid in lock:
+        q_lock[full.joints[jid].idx_q] = finger_q
+    model = pin.buildReducedModel(full, lock, q_lock)
     if model.nq != 7:
         raise ModelError(f"expected a 7-DoF arm after locking the fingers, got nq={model.nq}")
     # Joint 1 hangs off the universe: pre-multiplying its placement moves the whole arm.
     model.jointPlacements[1] = T_world_ab * model.jointPlacements[1]
     model.name = "panda"
     return model
+
+
+def tcp_frame_id(model: pin.Model) -> int:
+    """Id of the `panda_hand_tcp` frame in a model from `load_arm_model`."""
+    if not model.existFrame(TCP_FRAME):
+        raise ModelError(f"pinocchio model has no frame {TCP_FRAME!r}")
+    return model.getFrameId(TCP_FRAME)
+
+
+def tcp_pose(model: pin.Model, data: pin.Data, q: np.ndarray) -> pin.SE3:
+    """`T_world_ee`: the TCP (`panda_hand_tcp`, z = approach) at joint positions `q` [rad].
+
+    Runs forward kinematics on `data` (updates `data.oMf`); returns a new SE3.
+    """
+    fid = tcp_frame_id(model)
+    pin.framesForwardKinematics(model, data, np.asarray(q, dtype=float))
+    return pin.SE3(data.oMf[fid])
 
 
 def joint2_in_base(urdf: str | None = None) -> np.ndarray:
