@@ -81,14 +81,16 @@ def test_anchor_to_pixel_is_the_pinhole_of_the_optical_point():
         assert project_to_plane(p_u_from_eye(p_eye), 0.5, a)
         uv = anchor_to_pixel(a, 0.5, 1.0, cam)
         # Optical frame: x right = u right, y down = v down.
-        expect = [320 + f_px * p_eye[0] / p_eye[2], 240 + f_px * p_eye[1] / p_eye[2]]
+        # Pixel-centre convention of cafe.robot.cameras: c = (size - 1) / 2.
+        expect = [319.5 + f_px * p_eye[0] / p_eye[2], 239.5 + f_px * p_eye[1] / p_eye[2]]
         assert np.allclose(uv, expect, atol=1e-9)
         # The result does not depend on f_e (the eye plane is scaled with it).
         assert np.allclose(anchor_to_pixel(a, 0.5, 3.0, cam), uv, atol=1e-9)
-    # The image corner direction lands on the corner.
+    # The direction of the image's top-left corner lands on the corner (half a pixel up and
+    # left of the centre of the top-left pixel).
     top = math.tan(math.radians(35.0))
     corner = [-top * 640 / 480 * 0.5, top * 0.5, 0.5]  # Unity: left, up
-    assert np.allclose(anchor_to_pixel(corner, 0.5, 1.0, cam), [0.0, 0.0], atol=1e-9)
+    assert np.allclose(anchor_to_pixel(corner, 0.5, 1.0, cam), [-0.5, -0.5], atol=1e-9)
 
 
 # --- the frame chain ------------------------------------------------------------------

@@ -26,6 +26,7 @@ import pinocchio as pin
 from cafe import ARMS
 from cafe.config.derived import Derived, derive
 from cafe.config.models import CafeConfig, CameraConfig, VisConfig
+from cafe.robot.cameras import CameraIntrinsics
 from cafe.robot.hal import RobotState
 from cafe.robot.neck import T_nb_ne, T_ne_eye
 from cafe.robot.panda import TCP_FRAME, load_arm_model
@@ -87,22 +88,22 @@ def project_to_plane(p_u: np.ndarray, f_w: float, out: np.ndarray) -> bool:
     return True
 
 
-def anchor_to_pixel(anchor_u, f_w: float, f_e: float, camera: CameraConfig) -> np.ndarray:
-    """Where an anchor lands in the eye camera image [px] (what the client sees).
+def anchor_to_pixel(
+    anchor_u, f_w: float, f_e: float, camera: CameraIntrinsics | CameraConfig
+) -> np.ndarray:
+    """Where an anchor lands in the eye camera image, [u, v] [px] (what the client sees).
 
     The client draws eye camera j's image on a plane at distance `f_e` in u_j, filling the
-    camera's field of view (height 2·f_e·tan(fovy/2)); the anchor on the wrist-view plane
-    at `f_w` is pushed along its ray onto that plane (× f_e/f_w) and mapped to pixels of a
-    pinhole camera with square pixels (MuJoCo's model). Pixel coordinates are continuous
-    with the origin at the top-left image corner, u right, v down (pixel k spans [k, k+1)).
+    camera's field of view (height 2·f_e·tan(fovy/2)). The anchor on the wrist-view plane
+    at `f_w` is pushed along its ray onto that plane (× f_e/f_w), mapped back to the optical
+    frame (R_u_c is its own inverse) and projected with the camera intrinsics
+    (`cafe.robot.cameras`: square pixels, (0, 0) = centre of the top-left pixel, u right,
+    v down). The result does not depend on f_e: only the ray matters.
     """
-    fy_px = 0.5 * camera.height / math.tan(math.radians(camera.fovy_deg) / 2.0)
+    intr = camera if isinstance(camera, CameraIntrinsics) else CameraIntrinsics.from_config(camera)
     k = f_e / f_w
-    x_e = float(anchor_u[0]) * k  # on the primary-view plane [m], Unity axes
-    y_e = float(anchor_u[1]) * k
-    u = 0.5 * camera.width + fy_px * x_e / f_e
-    v = 0.5 * camera.height - fy_px * y_e / f_e  # Unity y up → image v down
-    return np.array([u, v])
+    p_u_e = np.array([float(anchor_u[0]) * k, float(anchor_u[1]) * k, f_e])  # primary plane
+    return intr.project(R_U_C @ p_u_e)
 
 
 def _vec(a: np.ndarray) -> list[float]:
