@@ -295,3 +295,16 @@ def test_encoder_rejects_bad_arguments(kwargs):
     args = {"sample_counter": 1, "time_ms": 0, "segments": _segs_without(), **kwargs}
     with pytest.raises(ProtocolError):
         encode_mvn_pose(**args)
+
+
+def test_partial_sample_survives_receive_buffer_reuse():
+    parts = _split(per=6)
+    buf = bytearray(parts[0])
+    dec = PoseDecoder()
+    assert isinstance(dec.decode(buf), Pending)
+    buf[24:] = bytes(len(buf) - 24)  # the caller overwrites its buffer
+    expected = PoseDecoder()
+    expected.decode(parts[0])
+    a, b = dec.decode(parts[1]), expected.decode(parts[1])
+    for side in ("left", "right"):
+        np.testing.assert_array_equal(a.poses[side].p, b.poses[side].p)

@@ -73,3 +73,10 @@ def test_bad_allowlist_entry_is_a_config_error(entry):
 def test_bad_timeout():
     with pytest.raises(ConfigError):
         SourceLock(timeout=0)
+
+
+@pytest.mark.parametrize("addr", [None, (), ("127.0.0.1",), ("127.0.0.1", "x")])
+def test_malformed_address_is_rejected(addr):
+    lock = SourceLock()
+    assert not lock.accept(addr, 0.0)
+    assert lock.rejected == 1 and lock.locked is None

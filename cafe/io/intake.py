@@ -49,7 +49,7 @@ class PoseIntake:
             self.decoder.reset()
         try:
             result = self.decoder.decode(data, now)
-        except Exception as exc:  # noqa: BLE001 — bad input must never crash the service
+        except Exception as exc:  # bad input must never crash the service
             self.last_error = _count_bad(c, exc, "pose")
             result = None
         finally:
@@ -93,7 +93,7 @@ class ControllerIntake:
             self.mapper.reset()
         try:
             sample = decode_controller(data, now, self.max_datagram)
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             self.last_error = _count_bad(c, exc, "controller")
             return None
         c.controller_ok += 1

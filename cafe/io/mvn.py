@@ -237,7 +237,7 @@ class MvnReassembler:
             del self._pending[sc]
             self.dropped_partial += 1
             raise ProtocolError("inconsistent MVN datagram counters")
-        entry.parts[idx] = items
+        entry.parts[idx] = items.copy()  # the caller may reuse its receive buffer
         if last:
             entry.last_index = idx
             entry.time_ms = hdr.time_ms

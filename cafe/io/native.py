@@ -23,7 +23,7 @@ from cafe.io.jsonfields import (
     loads_object,
 )
 from cafe.io.samples import SIDES, PoseSample
-from cafe.retarget.validate import validate_pose
+from cafe.retarget.validate import MAX_HAND_DISTANCE, QUAT_NORM_TOL, validate_pose
 from cafe.types import HandPose
 
 
@@ -38,7 +38,9 @@ def decode_native_pose(data, t_arrival: float = 0.0, max_size: int | None = None
         hand = get_side(obj, side)
         if hand is None:
             continue
-        ok = validate_pose(get_vector(hand, "p", 3), get_vector(hand, "q", 4))
+        p = get_vector(hand, "p", 3, -MAX_HAND_DISTANCE, MAX_HAND_DISTANCE)
+        q = get_vector(hand, "q", 4, -1.0 - QUAT_NORM_TOL, 1.0 + QUAT_NORM_TOL)
+        ok = validate_pose(p, q)
         if ok is None:
             raise ProtocolError(f"{side} hand pose rejected by validation")
         poses[side] = HandPose(ok[0], ok[1], t_arrival)

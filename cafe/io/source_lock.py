@@ -67,8 +67,11 @@ class SourceLock:
 
     def accept(self, addr: Address, now: float) -> bool:
         """Whether to accept a datagram from `addr` arriving at monotonic time `now` [s]."""
-        key = (str(addr[0]), int(addr[1]))
-        if not self.allowed(key[0]):
+        try:
+            key = (str(addr[0]), int(addr[1]))
+        except (TypeError, ValueError, IndexError):
+            key = None
+        if key is None or not self.allowed(key[0]):
             self.rejected += 1
             return False
         if key == self._locked:
