@@ -1,0 +1,1 @@
+"""The asyncio real-time service: intake, retargeting, control, publishing, lifecycle."""

@@ -1,0 +1,98 @@
+"""The 500 Hz control task: absolute deadlines, a bounded spin, counted missed ticks.
+
+Timing model. Tick k is due at `t0 + k·T`. The task sleeps on the event loop until
+`spin_window` before the deadline (libuv timers have millisecond resolution), then yields
+with `asyncio.sleep(0)` until the deadline — the event loop keeps serving datagrams and
+the publisher while it waits, so the spin never starves the other tasks. A tick that
+starts more than one period late is not run: its deadline is counted in `missed_ticks`
+and the schedule jumps forward, so the loop never drifts and never silently absorbs a
+stall (the simulation then lags the wall clock by the missed periods).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from cafe.service.stats import RateMeter, RollingStats
+
+
+@dataclass
+class LoopStats:
+    """Loop statistics reported in the `state` message and the status line."""
+
+    lateness_us: RollingStats = field(default_factory=lambda: RollingStats(5000))
+    """Start of each tick after its deadline [µs]."""
+    compute_us: RollingStats = field(default_factory=lambda: RollingStats(5000))
+    """Controller compute for both arms per tick [µs]."""
+    tick_us: RollingStats = field(default_factory=lambda: RollingStats(5000))
+    """Whole tick: state read, controllers, command, physics [µs]."""
+    pose_to_command_us: RollingStats = field(default_factory=lambda: RollingStats(2000))
+    """Pose-datagram arrival → first torque command computed from it [µs]."""
+    rate: RateMeter = field(default_factory=lambda: RateMeter(1000))
+    ticks: int = 0
+    missed_ticks: int = 0
+
+
+class ControlTask:
+    """Runs `tick()` at `rate_hz` on absolute deadlines until `stop()`.
+
+    `tick` is synchronous or a coroutine function returning None; it is timed here.
+    """
+
+    def __init__(
+        self,
+        tick: Callable[[], object],
+        rate_hz: float,
+        stats: LoopStats,
+        *,
+        spin_window: float = 0.0015,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
+        self._tick = tick
+        self._is_coro = asyncio.iscoroutinefunction(tick)
+        self.period = 1.0 / rate_hz
+        self.stats = stats
+        self.spin_window = spin_window
+        self._clock = clock
+        self._running = False
+
+    def stop(self) -> None:
+        self._running = False
+
+    async def run(self) -> None:
+        clock = self._clock
+        period = self.period
+        stats = self.stats
+        self._running = True
+        t0 = clock()
+        k = 0
+        while self._running:
+            deadline = t0 + k * period
+            remaining = deadline - clock()
+            if remaining > self.spin_window:
+                await asyncio.sleep(remaining - self.spin_window)
+            # Bounded spin: at most spin_window, yielding to the event loop each turn.
+            while clock() < deadline:
+                await asyncio.sleep(0)
+            if not self._running:
+                break
+            start = clock()
+            late = start - deadline
+            if late > period:
+                # More than a period late: skip the overdue deadlines, count them.
+                skipped = int(late / period)
+                stats.missed_ticks += skipped
+                k += skipped
+                late -= skipped * period
+            stats.lateness_us.add(late * 1e6)
+            stats.rate.tick(start)
+            if self._is_coro:
+                await self._tick()
+            else:
+                self._tick()
+            stats.tick_us.add((clock() - start) * 1e6)
+            stats.ticks += 1
+            k += 1

@@ -1,0 +1,183 @@
+"""The built-in scripted operator of `cafe serve --demo`.
+
+It sends real datagrams to the service's UDP ports — Xsens MVN type-02 poses at 60 Hz and
+controller JSON at 50 Hz — exactly as a VR rig would, so a newcomer sees the whole chain
+work. The script (40 s, looping):
+
+| t [s]     | what the operator does                                                  |
+|-----------|-------------------------------------------------------------------------|
+| 1.5       | B and Y (secondary) pressed: both arms engage and converge to the hands |
+| 3 – 14    | both hands reach around the table; the right hand closes its gripper     |
+| 14 – 19   | R2 held: right stick twists the gripper (in-plane, then pitch); release  |
+| 19 – 22   | recovery: the right gripper rotates back to the natural alignment        |
+| 20 / 25   | R4 (A): right wrist view on / off                                        |
+| 26 / 31   | L4 (X): left wrist view on / off                                         |
+| 22 – 27   | L2 held: left stick pitches the gripper; release and recovery            |
+| 36        | B and Y: both arms disengage and hold                                    |
+
+The whole body also turns slowly (T8 yaw), which must not move the robot: hand poses are
+taken relative to the torso.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+
+import numpy as np
+import pinocchio as pin
+
+from cafe.io.controller import ControllerRaw, encode_controller
+from cafe.io.mvn import encode_mvn_pose
+
+PERIOD = 40.0
+"""Length of the script before it repeats [s]."""
+POSE_RATE = 60.0
+CONTROLLER_RATE = 50.0
+SIGN = {"left": 1.0, "right": -1.0}
+
+# Segment ids of the MVN stream (SPEC.md §7).
+T8, R_UPPER_ARM, R_FOREARM, R_HAND, L_UPPER_ARM, L_FOREARM, L_HAND = 5, 9, 10, 11, 13, 14, 15
+UPPER_ARM = {"left": L_UPPER_ARM, "right": R_UPPER_ARM}
+FOREARM = {"left": L_FOREARM, "right": R_FOREARM}
+HAND = {"left": L_HAND, "right": R_HAND}
+
+P_T8_SHOULDER = {"left": np.array([0.0, 0.19, 0.25]), "right": np.array([0.0, -0.19, 0.25])}
+"""Shoulder (upper-arm origin) in the T8 frame [m]."""
+
+
+def rest_hand(side: str) -> np.ndarray:
+    """Resting hand position in the shoulder frame [m]: in front, low, slightly inward."""
+    return np.array([0.33, -0.08 * SIGN[side], -0.24])
+
+
+def _pulse(t: float, at: float, width: float = 0.12) -> bool:
+    return at <= t < at + width
+
+
+def hand_in_shoulder(side: str, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """Scripted hand pose in `sh_side` at script time t: (p_sh_hand [m], R_sh_hand)."""
+    tau = t % PERIOD
+    p = rest_hand(side)
+    if 3.0 <= tau < 34.0:
+        # A smooth reach pattern, faded in and out so engagement starts at rest.
+        fade = min(1.0, (tau - 3.0) / 1.5, (34.0 - tau) / 1.5)
+        w = 2 * math.pi / 8.0
+        phase = 0.0 if side == "left" else math.pi / 2
+        p = p + fade * np.array(
+            [
+                0.09 * math.sin(w * (tau - 3.0) + phase),
+                0.05 * SIGN[side] * math.sin(0.5 * w * (tau - 3.0)),
+                0.06 * math.sin(2 * w * (tau - 3.0) + phase) - 0.02,
+            ]
+        )
+    # Small natural wrist motion: radial/ulnar deviation and flexion of ±8°.
+    wobble = math.radians(8.0) * math.sin(2 * math.pi * tau / 6.0)
+    R = pin.rpy.rpyToMatrix(0.0, 0.5 * wobble, SIGN[side] * wobble)
+    return p, R
+
+
+def torso_pose(t: float) -> pin.SE3:
+    """T8 in the MVN global frame: the operator slowly turns and sways (must not matter)."""
+    yaw = 0.35 * math.sin(2 * math.pi * t / 23.0)
+    p = np.array([0.4 + 0.05 * math.sin(2 * math.pi * t / 17.0), -0.2, 1.25])
+    return pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, yaw), p)
+
+
+def _quat_wxyz(R: np.ndarray) -> list[float]:
+    q = pin.Quaternion(R)
+    q.normalize()
+    return [q.w, q.x, q.y, q.z]
+
+
+def mvn_segments(t: float) -> dict[int, tuple[list[float], list[float]]]:
+    """Global segment poses (position [m], quaternion [w,x,y,z]) of the scripted body."""
+    T_g_t8 = torso_pose(t)
+    R_g_t8 = T_g_t8.rotation
+    segments = {T8: (list(T_g_t8.translation), _quat_wxyz(R_g_t8))}
+    for side in ("left", "right"):
+        p_sh_hand, R_sh_hand = hand_in_shoulder(side, t)
+        p_g_shoulder = T_g_t8.act(P_T8_SHOULDER[side])
+        p_g_hand = p_g_shoulder + R_g_t8 @ p_sh_hand
+        R_g_hand = R_g_t8 @ R_sh_hand
+        segments[UPPER_ARM[side]] = (list(p_g_shoulder), _quat_wxyz(R_g_t8))
+        segments[FOREARM[side]] = (list(0.5 * (p_g_shoulder + p_g_hand)), _quat_wxyz(R_g_hand))
+        segments[HAND[side]] = (list(p_g_hand), _quat_wxyz(R_g_hand))
+    return segments
+
+
+def controller_sample(t: float) -> dict[str, ControllerRaw]:
+    """The raw controller state (SPEC.md §7 field names) at script time t."""
+    tau = t % PERIOD
+    sides = {}
+    for side in ("left", "right"):
+        trigger = 0.0
+        stick = [0.0, 0.0]
+        if side == "right" and 14.0 <= tau < 19.0:
+            trigger = 0.9
+            if tau < 16.0:
+                stick = [0.8, 0.0]  # in-plane rotation
+            elif tau < 17.5:
+                stick = [0.0, -0.6]  # pitch
+        if side == "left" and 22.0 <= tau < 27.0:
+            trigger = 0.9
+            if 23.0 <= tau < 25.0:
+                stick = [0.0, 0.7]
+        engage = _pulse(tau, 1.5) or _pulse(tau, 36.0)
+        view_on_off = (20.0, 25.0) if side == "right" else (26.0, 31.0)
+        primary = any(_pulse(tau, at) for at in view_on_off)
+        grip = 1.0 if side == "right" and 8.0 <= tau < 12.0 else 0.0
+        sides[side] = ControllerRaw(
+            trigger=trigger,
+            grip=grip,
+            stick=np.array(stick),
+            stick_click=False,
+            primary=primary,
+            secondary=engage,
+        )
+    return sides
+
+
+class DemoOperator:
+    """Sends the scripted operator's datagrams to the service over real UDP sockets."""
+
+    def __init__(self, host: str, pose_port: int, controller_port: int) -> None:
+        self.pose_addr = (host, pose_port)
+        self.controller_addr = (host, controller_port)
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self.sent_poses = 0
+        self.sent_controller = 0
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def _send(self, data: bytes, addr) -> None:
+        try:
+            self.sock.sendto(data, addr)
+        except (BlockingIOError, OSError):
+            pass  # a demo datagram lost is like one lost on the wire
+
+    async def run(self, clock) -> None:
+        t0 = clock()
+        next_pose = next_ctrl = 0.0
+        counter = 0
+        try:
+            while True:
+                t = clock() - t0
+                if t >= next_pose:
+                    counter += 1
+                    for datagram in encode_mvn_pose(counter, int(t * 1000), mvn_segments(t)):
+                        self._send(datagram, self.pose_addr)
+                    self.sent_poses += 1
+                    next_pose += 1.0 / POSE_RATE
+                if t >= next_ctrl:
+                    self.sent_controller += 1
+                    data = encode_controller(self.sent_controller, t, controller_sample(t))
+                    self._send(data, self.controller_addr)
+                    next_ctrl += 1.0 / CONTROLLER_RATE
+                await asyncio.sleep(max(0.0, min(next_pose, next_ctrl) - (clock() - t0)))
+        finally:
+            self.close()

@@ -1,0 +1,260 @@
+"""Integration tests of the running service over real loopback sockets (UDP in, ZeroMQ
+out), the real MuJoCo model and the real OSQP controller. No wall-clock assertions: the
+tests wait for states, with generous time-outs."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pinocchio as pin
+import pytest
+import yaml
+
+from cafe.io.controller import ControllerRaw
+from cafe.retarget.mapping import natural_target
+from tests.service_helpers import loopback_config, running_service
+
+REST = {
+    "left": (np.array([0.33, -0.08, -0.24]), np.eye(3)),
+    "right": (np.array([0.33, 0.08, -0.24]), np.eye(3)),
+}
+
+
+def predicted_target(service, side, p_sh, R_sh) -> pin.SE3:
+    """Natural mode (Eq. 2-3), clipped to the workspace box, in the world frame."""
+    der = service.derived
+    T_ab_ee = natural_target(
+        p_sh, R_sh, der.s, der.arms[side].T_ab_w, service.cfg.retarget.R_hand_ee.rotation()
+    )
+    T = der.arms[side].T_world_ab * T_ab_ee
+    box = service.cfg.robot.arms[side].workspace
+    return pin.SE3(T.rotation, np.clip(T.translation, box.min, box.max))
+
+
+def pose_of(arm_state: dict, key: str) -> pin.SE3:
+    p = np.array(arm_state[key]["p"])
+    w, x, y, z = arm_state[key]["q"]
+    return pin.SE3(pin.Quaternion(w, x, y, z).toRotationMatrix(), p)
+
+
+async def wait_for_state(reader, pred, timeout: float, what: str) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        msg = await reader.next("state", fresh=False)
+        if pred(msg):
+            return msg
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+async def engage(operator, reader, hands) -> None:
+    for side in ("left", "right"):
+        await operator.press(side, "secondary", hands)
+    await wait_for_state(
+        reader,
+        lambda m: all(m["arms"][s]["mode"] == "natural" for s in ("left", "right")),
+        5.0,
+        "both arms natural",
+    )
+
+
+@pytest.fixture
+def svc_cfg(cfg):
+    return loopback_config(cfg)
+
+
+async def test_mvn_poses_drive_natural_targets(svc_cfg):
+    """MVN datagrams (one sample split over two datagrams) move the targets as Eq. 2-3
+    predict; turning the whole body does not change them."""
+    hands = {
+        "left": (np.array([0.36, -0.02, -0.20]), pin.rpy.rpyToMatrix(0.1, -0.2, 0.15)),
+        "right": (np.array([0.30, 0.10, -0.26]), pin.rpy.rpyToMatrix(-0.1, 0.1, -0.2)),
+    }
+    turned = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, 0.7), np.array([1.0, -2.0, 1.3]))
+    async with running_service(svc_cfg) as (service, operator, reader):
+        await engage(operator, reader, hands)
+        # Converge at the engage speed, with samples split over two datagrams.
+        await operator.stream(hands, 1.5, max_items=3, T_g_t8=turned)
+        msg = await reader.next("state")
+        for side in ("left", "right"):
+            expected = predicted_target(service, side, *hands[side])
+            got = pose_of(msg["arms"][side], "target_world")
+            np.testing.assert_allclose(got.translation, expected.translation, atol=2e-5)
+            assert np.linalg.norm(pin.log3(got.rotation.T @ expected.rotation)) < 2e-5
+        assert msg["counters"]["pose_bad"] == 0
+        assert msg["counters"]["pose_ok"] > 100
+        # The measured gripper follows the target (impedance control, real MuJoCo).
+        await operator.stream(hands, 1.5)
+        msg = await reader.next("state")
+        for side in ("left", "right"):
+            ee = pose_of(msg["arms"][side], "ee_world")
+            target = pose_of(msg["arms"][side], "target_world")
+            assert np.linalg.norm(ee.translation - target.translation) < 0.02
+
+
+async def test_fine_mode_rotates_and_recovers(svc_cfg):
+    async with running_service(svc_cfg) as (service, operator, reader):
+        await engage(operator, reader, REST)
+        await operator.stream(REST, 1.0)
+        before = pose_of((await reader.next("state"))["arms"]["right"], "target_world")
+        fine = ControllerRaw(trigger=0.9, stick=np.array([1.0, 0.0]))
+        await operator.stream(REST, 0.8, ctrl={"right": fine})
+        msg = await reader.next("state")
+        assert msg["arms"]["right"]["mode"] == "fine"
+        assert msg["arms"]["left"]["mode"] == "natural"
+        during = pose_of(msg["arms"]["right"], "target_world")
+        # Rotation about the gripper's own z axis (Eq. 5); the approach axis stays put.
+        R_rel = before.rotation.T @ during.rotation
+        angle = np.linalg.norm(pin.log3(R_rel))
+        assert angle > 0.3
+        np.testing.assert_allclose(R_rel[:, 2], [0.0, 0.0, 1.0], atol=1e-3)
+        np.testing.assert_allclose(during.translation, before.translation, atol=1e-3)
+        # The measured gripper turns too.
+        await operator.stream(REST, 1.0, ctrl={"right": ControllerRaw(trigger=0.9)})
+        ee = pose_of((await reader.next("state"))["arms"]["right"], "ee_world")
+        assert np.linalg.norm(pin.log3(before.rotation.T @ ee.rotation)) > 0.3
+        # Release: recovering, then natural alignment again.
+        operator.send_controller(right=ControllerRaw(trigger=0.0))
+        msg = await wait_for_state(
+            reader, lambda m: m["arms"]["right"]["mode"] == "recovering", 2.0, "recovering"
+        )
+
+        async def keep_streaming():
+            await operator.stream(REST, 4.0, ctrl={"right": ControllerRaw()})
+
+        streamer = asyncio.ensure_future(keep_streaming())
+        try:
+            await wait_for_state(
+                reader, lambda m: m["arms"]["right"]["mode"] == "natural", 4.0, "natural"
+            )
+        finally:
+            streamer.cancel()
+        after = pose_of((await reader.next("state"))["arms"]["right"], "target_world")
+        assert np.linalg.norm(pin.log3(before.rotation.T @ after.rotation)) < 1e-3
+
+
+async def test_watchdog_holds_and_resumes_without_jump(svc_cfg):
+    rl = svc_cfg.retarget
+    async with running_service(svc_cfg) as (service, operator, reader):
+        await engage(operator, reader, REST)
+        await operator.stream(REST, 1.0)
+        # 150 ms without poses → hold, target frozen at the measured pose.
+        await asyncio.sleep(0.15)
+        msg = await wait_for_state(
+            reader,
+            lambda m: all(m["arms"][s]["mode"] == "hold" for s in ("left", "right")),
+            1.0,
+            "hold",
+        )
+        for side in ("left", "right"):
+            held = pose_of(msg["arms"][side], "target_world")
+            ee = pose_of(msg["arms"][side], "ee_world")
+            assert np.linalg.norm(held.translation - ee.translation) < 0.01
+        # Resume with the hand 10 cm elsewhere: the target moves at bounded speed.
+        moved = {s: (p + np.array([0.0, 0.0, 0.07]), R) for s, (p, R) in REST.items()}
+        previous = {s: service.retargeters[s].target for s in ("left", "right")}
+        t_prev = time.perf_counter()
+        for _ in range(60):
+            operator.send_pose(moved)
+            await asyncio.sleep(1 / 60)
+            now = time.perf_counter()
+            for side in ("left", "right"):
+                target = service.retargeters[side].target
+                step = np.linalg.norm(target.translation - previous[side].translation)
+                # bounded by the max speed over the elapsed time (+ one update of slack)
+                assert step <= rl.max_linear_speed * (now - t_prev + 0.1) + 1e-9
+                previous[side] = target
+            t_prev = now
+        modes = {service.retargeters[s].mode.value for s in ("left", "right")}
+        assert modes == {"natural"}
+
+
+async def test_fuzzed_datagrams_are_counted_and_do_not_move_the_arms(svc_cfg):
+    """Thousands of random, truncated, oversized, wrong-version, NaN and bad-JSON
+    datagrams: the service keeps running, counts them, the arms stay, input works after."""
+    rng = np.random.default_rng(7)
+    good_pose = __import__("tests.service_helpers", fromlist=["mvn_datagrams"]).mvn_datagrams(
+        1, REST
+    )[0]
+    good_ctrl = (
+        b'{"v":1,"seq":1,"t":0.0,"left":{"trigger":0.0,"grip":0.0,"stick":[0,0],'
+        b'"stick_click":false,"primary":false,"secondary":true}}'
+    )
+
+    def garbage(good: bytes) -> bytes:
+        kind = rng.integers(7)
+        if kind == 0:
+            return rng.bytes(int(rng.integers(1, 400)))
+        if kind == 1:
+            return good[: int(rng.integers(1, len(good)))]
+        if kind == 2:
+            return good + rng.bytes(int(rng.integers(9000, 20000)))
+        if kind == 3:
+            return good.replace(b'"v":1', b'"v":2').replace(b"MXTP02", b"MXTP99")
+        if kind == 4:
+            if good.startswith(b"MXTP"):
+                return good[:24] + np.full(len(good) - 24, 255, np.uint8).tobytes()
+            return good.replace(b'"trigger":0.0', b'"trigger":NaN')
+        if kind == 5:
+            return b"{" * int(rng.integers(1, 3000))
+        b = bytearray(good)
+        b[int(rng.integers(len(b)))] ^= 0xFF
+        return bytes(b)
+
+    async with running_service(svc_cfg) as (service, operator, reader):
+        start = await reader.next("state")
+        q0 = {s: np.array(start["arms"][s]["q"]) for s in ("left", "right")}
+        for k in range(3000):
+            operator.send_raw_pose(garbage(good_pose))
+            operator.send_raw_controller(garbage(good_ctrl))
+            if k % 10 == 0:
+                await asyncio.sleep(0.002)  # let the service read: no kernel buffer overflow
+        await asyncio.sleep(0.3)
+        msg = await reader.next("state")
+        c = msg["counters"]
+        # Nearly all datagrams are invalid (a few bit flips still decode as valid poses).
+        assert c["pose_bad"] > 2000 and c["controller_bad"] > 2500, c
+        assert c["pose_bad"] + c["pose_ok"] + c["pose_ignored"] <= 3001 + 2
+        assert c["controller_ok"] + c["controller_bad"] <= 3001
+        for side in ("left", "right"):
+            assert msg["arms"][side]["mode"] in ("idle", "hold")
+            assert np.max(np.abs(np.array(msg["arms"][side]["q"]) - q0[side])) < 2e-3
+        # Valid input still works afterwards.
+        await engage(operator, reader, REST)
+        assert (await reader.next("state"))["counters"]["pose_ok"] > c["pose_ok"]
+
+
+def test_sigint_exits_zero(svc_cfg, tmp_path):
+    path = tmp_path / "cfg.yaml"
+    data = svc_cfg.model_dump(mode="json")
+    data["service"]["status_period"] = 0.5
+    path.write_text(yaml.safe_dump(data))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cafe.cli", "serve", "--config", str(path), "--demo"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        lines = []
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline()
+            lines.append(line)
+            if line.startswith("[cafe]"):
+                break
+        assert any(line.startswith("[cafe]") for line in lines), "".join(lines) + proc.stderr.read()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err
+    assert "arms held" in out
