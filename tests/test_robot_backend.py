@@ -213,3 +213,59 @@ def test_hot_path_does_not_allocate_arrays(robot):
     tracemalloc.stop()
     grown = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
     assert grown < 20_000, f"hot path grew memory by {grown} bytes over 500 ticks"
+
+
+def test_gripper_grasps_and_lifts_an_object(cfg, robot):
+    """Joint PD + gravity to above box_red, down, close, lift: the box comes along."""
+    side = "left"
+    pm = load_arm_model(cfg.robot.arms[side].base.se3())
+    pd = pm.createData()
+    fid = pm.getFrameId("panda_hand_tcp")
+    box = robot.ids.objects["box_red"]
+    p_box = robot.data.xpos[box].copy()
+
+    def ik(q, p):
+        pin.framesForwardKinematics(pm, pd, q)
+        R = pd.oMf[fid].rotation.copy()
+        for _ in range(100):
+            pin.framesForwardKinematics(pm, pd, q)
+            err = pin.log6(pd.oMf[fid].actInv(pin.SE3(R, p))).vector
+            J = pin.computeFrameJacobian(pm, pd, q, fid, pin.LOCAL)
+            q = q + J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), err)
+        return q
+
+    q_home = np.array(cfg.robot.arms[side].home_q)
+    q_above = ik(q_home, p_box + [0.0, 0.0, 0.12])
+    q_grasp = ik(q_above, p_box)
+    models = {s: load_arm_model(cfg.robot.arms[s].base.se3()) for s in ARMS}
+    datas = {s: models[s].createData() for s in ARMS}
+    q_target = {s: np.array(cfg.robot.arms[s].home_q) for s in ARMS}
+    cmd = RobotCommand()
+
+    def move(q0, q1, seconds):
+        n = round(seconds / DT)
+        for k in range(1, n + 1):
+            q_target[side] = q0 + (q1 - q0) * min(1.0, 1.5 * k / n)
+            st = robot.read_state()
+            for s in ARMS:
+                a = st.arms[s]
+                g = pin.computeGeneralizedGravity(models[s], datas[s], a.q)
+                cmd.arms[s].tau[:] = g + 200.0 * (q_target[s] - a.q) - 20.0 * a.qd
+            robot.write_command(cmd)
+            robot.advance(DT)
+
+    move(q_home, q_above, 1.5)
+    move(q_above, q_grasp, 1.5)
+    cmd.arms[side].gripper_closed = True
+    move(q_grasp, q_grasp, 1.0)
+    width = robot.read_state().arms[side].gripper_width
+    assert 0.03 < width < 0.045  # stopped by the 4 cm box
+    move(q_grasp, q_above, 1.5)
+    assert robot.data.xpos[box][2] > p_box[2] + 0.08
+
+
+def test_viewer_headless(robot, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert robot.open_viewer() is False
+    robot.sync_viewer()  # no-op

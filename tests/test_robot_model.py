@@ -171,3 +171,38 @@ def test_model_build_is_cached_and_private(cfg):
     assert a is not b
     a.opt.timestep = 0.5
     assert build_model(cfg).opt.timestep == pytest.approx(cfg.robot.sim.timestep)
+
+
+def test_no_arm_contacts_at_home(cfg):
+    from cafe.robot.mujoco_backend import MujocoRobot
+
+    r = MujocoRobot(cfg)
+    m, d = r.model, r.data
+    arm_bodies = {
+        b
+        for b in range(m.nbody)
+        if mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b).startswith(("left/", "right/"))
+    }
+    for c in d.contact[: d.ncon]:
+        bodies = {m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]}
+        assert not bodies & arm_bodies, [
+            mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in (c.geom1, c.geom2)
+        ]
+
+
+def test_arm_collides_with_table_and_other_arm_not_itself(mj):
+    model, _, _ = mj
+
+    def bits(name):
+        g = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
+        return model.geom_contype[g], model.geom_conaffinity[g]
+
+    def collide(a, b):
+        (ta, aa), (tb, ab) = bits(a), bits(b)
+        return bool(ta & ab or tb & aa)
+
+    assert collide("left/panda_hand", "table")
+    assert collide("left/panda_leftfinger_pad3", "box_red")
+    assert collide("left/panda_hand", "right/panda_hand")
+    assert not collide("left/panda_hand", "left/panda_link5")
+    assert collide("left/panda_link5", "torso")
