@@ -218,15 +218,31 @@ class ControlConfig(Strict):
     horizon_dt: PosFloat = 0.01
     """Step of the MPC prediction [s]."""
     posture_weight: NonNegFloat = 1.0
-    """Weight of the null-space posture task (held at `home_q`)."""
+    """Weight of the null-space posture task (held at `home_q`) [(rad/s²)⁻²]."""
     posture_stiffness: NonNegFloat = 20.0
-    """Stiffness of the posture task [1/s²]."""
+    """Stiffness of the posture task [1/s²] (critically damped: 2√K_p [1/s])."""
     contact_force_max: PosFloat = 20.0
     """Bound on the impedance (contact) force [N]."""
     contact_torque_max: PosFloat = 3.0
     """Bound on the impedance (contact) torque [Nm]."""
     time_limit: PosFloat = 0.0008
     """OSQP time limit per solve [s]."""
+    weight_translation: PosFloat = 1.0
+    """Weight of the translational impedance-tracking residual [(m/s²)⁻²]."""
+    weight_rotation: PosFloat = 0.1
+    """Weight of the rotational impedance-tracking residual [(rad/s²)⁻²]."""
+    smoothness_weight: NonNegFloat = 1e-3
+    """Weight on the change of joint acceleration between steps [(rad/s²)⁻²]."""
+    slack_weight_velocity: PosFloat = 1e4
+    """Penalty on violating the joint velocity limits [(rad/s)⁻²]."""
+    slack_weight_position: PosFloat = 1e5
+    """Penalty on violating the joint position limits (with margin) [rad⁻²]."""
+    eps_abs: PosFloat = 1e-3
+    """OSQP absolute tolerance."""
+    eps_rel: PosFloat = 1e-3
+    """OSQP relative tolerance."""
+    max_iter: Annotated[int, Field(ge=10, le=100000)] = 200
+    """OSQP iteration limit per solve (reaching it is a fallback)."""
     gripper_open_width: PosFloat = 0.08
     """Finger opening commanded when the gripper is open [m]."""
 
@@ -255,13 +271,22 @@ class VisConfig(Strict):
     """Focal length of the wrist-view plane in the Unity eye frame [m]; must be < f_e."""
     f_e: PosFloat = 1.0
     """Focal length at which the client draws the primary eye view [m]."""
-    offset: Vec2 = [0.08, 0.06]
-    """In-plane offset of the view from the anchor (Unity x right, y up) [m]."""
+    offset: Vec2 = [0.08, 0.03]
+    """In-plane offset of the RIGHT wrist view from its anchor (Unity x right, y up) [m];
+    the left view uses it mirrored in x (`mirror_left`), so both views sit outward of
+    their grippers and neither covers a hand."""
+    mirror_left: bool = True
+    """Mirror `offset` in x for the left wrist view."""
     scale: PosFloat = 0.12
     """Width of the drawn wrist view on the plane [m]."""
     fixed_u: dict[Literal["left", "right"], Vec2] = {"left": [-0.2, -0.12], "right": [0.2, -0.12]}
     """View centres of the static layout on the wrist-view plane [m]."""
     rate_hz: Annotated[float, Field(ge=1, le=200)] = 30.0
+
+    def offset_for(self, side: str) -> list[float]:
+        """The in-plane offset of `side`'s wrist view [m]."""
+        dx, dy = self.offset
+        return [-dx, dy] if side == "left" and self.mirror_left else [dx, dy]
 
     @model_validator(mode="after")
     def _focal(self) -> VisConfig:

@@ -1,0 +1,100 @@
+"""The Cartesian impedance model the end effector should follow (world frame).
+
+    Λ(q) ẍ + D ẋ + K e = 0,   e = [p_world_ee − p_world_target ; log3(R_world_ee R_world_target^T)]
+
+with Λ = (J M⁻¹ J^T)⁻¹ the arm's own operational-space inertia, K the configured stiffness
+and D the critical ("factorization design") damping D = 2ζ K^½ S^-½ K^½, S = K^½ Λ⁻¹ K^½.
+With the natural inertia as the impedance mass, the wrench the arm exerts on a blocking
+object is exactly the spring-damper wrench F = K e + D ẋ, so clipping F (translation to
+`contact_force_max`, rotation to `contact_torque_max`) bounds the contact force. The clip
+is a per-part scale s ∈ (0, 1] on K and D, computed at the current state and then held over
+the MPC horizon, so that the predicted impedance stays linear in the decision variables.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from cafe.control.terms import ModelTerms
+
+
+class ImpedanceModel:
+    """Stiffness, damping and the (clipped) impedance law; updated in place every tick."""
+
+    def __init__(
+        self,
+        stiffness_translation: np.ndarray,
+        stiffness_rotation: np.ndarray,
+        damping_ratio: float,
+        force_max: float,
+        torque_max: float,
+        eig_floor: float = 1.0,
+    ) -> None:
+        k = np.concatenate([np.asarray(stiffness_translation), np.asarray(stiffness_rotation)])
+        self.K = np.diag(k)
+        """Stiffness [N/m | Nm/rad], world axes."""
+        self._k_sqrt = np.sqrt(k)
+        self._kk = np.outer(self._k_sqrt, self._k_sqrt)
+        self.zeta = float(damping_ratio)
+        self.force_max = float(force_max)
+        """Bound on the translational part of F [N]."""
+        self.torque_max = float(torque_max)
+        """Bound on the rotational part of F [Nm]."""
+        self.eig_floor = float(eig_floor)
+        """Floor on the eigenvalues of S [1/s²] (near singularities Λ⁻¹ loses rank)."""
+        self.e = np.zeros(6)
+        """Pose error [m | rad], world axes."""
+        self.B = np.zeros((6, 6))
+        """Λ⁻¹ = J M⁻¹ J^T [1/kg, ...]."""
+        self.D = np.zeros((6, 6))
+        """Damping [N s/m | Nm s/rad]."""
+        self.F = np.zeros(6)
+        """Unclipped spring-damper wrench K e + D ẋ [N | Nm] (the arm pushes with −F)."""
+        self.scale = np.ones(6)
+        """Clip scale per row (s_t on rows 0..2, s_r on rows 3..5)."""
+        self.Ks = np.zeros((6, 6))
+        """diag(scale) K."""
+        self.Ds = np.zeros((6, 6))
+        """diag(scale) D."""
+        self.F_clipped = np.zeros(6)
+        """diag(scale) F [N | Nm]."""
+        self.xdd_des = np.zeros(6)
+        """Desired TCP acceleration −Λ⁻¹ F_clipped [m/s² | rad/s²]."""
+        self._tmp6 = np.zeros((6, 6))
+        self._tmp67 = np.zeros((6, 7))
+
+    def update(self, terms: ModelTerms, p_world_target: np.ndarray, R_world_target: np.ndarray):
+        """Errors, Λ⁻¹, damping and the clipped wrench at the state stored in `terms`."""
+        e = self.e
+        np.subtract(terms.p_world_ee, p_world_target, out=e[:3])
+        e[3:] = pin.log3(terms.R_world_ee @ R_world_target.T)
+        # B = J M⁻¹ J^T
+        np.dot(terms.J_world_ee, terms.M_inv, out=self._tmp67)
+        np.dot(self._tmp67, terms.J_world_ee.T, out=self.B)
+        self.B += self.B.T
+        self.B *= 0.5
+        # D = 2ζ K^½ S^-½ K^½ with S = K^½ B K^½ (eigenvalues floored).
+        S = self._tmp6
+        np.multiply(self.B, self._kk, out=S)
+        w, V = np.linalg.eigh(S)
+        np.maximum(w, self.eig_floor, out=w)
+        np.sqrt(w, out=w)
+        np.divide(V, w, out=S)
+        np.dot(S, V.T, out=self.D)
+        self.D *= self._kk
+        self.D *= 2.0 * self.zeta
+        # F = K e + D ẋ, clipped per part.
+        F = self.F
+        np.dot(self.D, terms.v_world_ee, out=F)
+        F += self.K.diagonal() * e
+        nf = float(np.sqrt(F[0] * F[0] + F[1] * F[1] + F[2] * F[2]))
+        nt = float(np.sqrt(F[3] * F[3] + F[4] * F[4] + F[5] * F[5]))
+        sc = self.scale
+        sc[:3] = 1.0 if nf <= self.force_max else self.force_max / nf
+        sc[3:] = 1.0 if nt <= self.torque_max else self.torque_max / nt
+        np.multiply(sc[:, None], self.K, out=self.Ks)
+        np.multiply(sc[:, None], self.D, out=self.Ds)
+        np.multiply(sc, F, out=self.F_clipped)
+        np.dot(self.B, self.F_clipped, out=self.xdd_des)
+        np.negative(self.xdd_des, out=self.xdd_des)

@@ -1,0 +1,89 @@
+"""One OSQP instance per arm: set up once, then values-only updates and warm-started solves.
+
+OSQP's `solve()` releases the GIL for the duration of the C solve (pybind11
+`gil_scoped_release` in osqp-python's bindings; checked in tests/test_control_solver.py),
+so the two arms' solves can run concurrently in a thread pool.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import osqp
+
+from cafe.control.errors import ControlSetupError
+from cafe.control.qp import MpcQP
+
+OSQP_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
+OSQP_TIME_LIMIT_REACHED = int(osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED)
+
+
+class QPSolver:
+    """Owns the OSQP workspace of one `MpcQP`.
+
+    `solve()` pushes the builder's current value arrays (`Px`, `Ax`, `q`, `l`, `u`) into
+    OSQP (pattern unchanged), solves from the previous solution (warm start) and returns
+    OSQP's integer status; the primal solution is copied into `x`.
+    """
+
+    def __init__(
+        self,
+        qp: MpcQP,
+        time_limit: float,
+        eps_abs: float = 1e-3,
+        eps_rel: float = 1e-3,
+        max_iter: int = 200,
+        check_termination: int = 5,
+        rho: float = 0.1,
+        adaptive_rho_interval: int = 25,
+    ) -> None:
+        self.qp = qp
+        self.settings = dict(
+            verbose=False,
+            warm_starting=True,
+            polishing=False,
+            time_limit=float(time_limit),
+            eps_abs=float(eps_abs),
+            eps_rel=float(eps_rel),
+            max_iter=int(max_iter),
+            check_termination=int(check_termination),
+            rho=float(rho),
+            adaptive_rho=1,  # iteration-based: deterministic, unlike the time-based mode
+            adaptive_rho_interval=int(adaptive_rho_interval),
+        )
+        self._osqp = osqp.OSQP()
+        try:
+            self._osqp.setup(P=qp.P_csc(), q=qp.q, A=qp.A_csc(), l=qp.l, u=qp.u, **self.settings)
+        except Exception as exc:  # pragma: no cover - depends on OSQP internals
+            raise ControlSetupError(f"OSQP set-up failed: {exc}") from exc
+        self.x = np.zeros(qp.n)
+        """Primal solution of the last solve."""
+        self.y = np.zeros(qp.m)
+        """Dual solution of the last solve."""
+        self.status = 0
+        """OSQP status value of the last solve (`osqp.SolverStatus`)."""
+        self.iterations = 0
+        self.solve_time_s = 0.0
+        """OSQP's own solve time of the last solve [s]."""
+
+    def solve(self) -> int:
+        qp = self.qp
+        self._osqp.update(q=qp.q, l=qp.l, u=qp.u, Px=qp.Px, Ax=qp.Ax)
+        res = self._osqp.solve(raise_error=False)
+        info = res.info
+        self.status = int(info.status_val)
+        self.iterations = int(info.iter)
+        self.solve_time_s = float(info.solve_time)
+        self.x[:] = res.x
+        self.y[:] = res.y
+        return self.status
+
+    def warm_start(self, x: np.ndarray | None = None, y: np.ndarray | None = None) -> None:
+        """Restart from (x, y) (zeros when None), e.g. after a non-finite solution."""
+        self._osqp.warm_start(
+            x=np.zeros(self.qp.n) if x is None else x, y=np.zeros(self.qp.m) if y is None else y
+        )
+
+    def set_time_limit(self, time_limit: float) -> None:
+        """Change OSQP's time limit [s] (set-up path, not per tick)."""
+        self.settings["time_limit"] = float(time_limit)
+        self._osqp.update_settings(time_limit=float(time_limit))
