@@ -76,7 +76,7 @@ vis:
   layout: situated               # situated | static | none
   f_w: 0.5
   f_e: 1.0
-  offset: [0.08, 0.06]
+  offset: [0.08, 0.03]           # right view; the left one is mirrored in x
   scale: 0.12
 
 service:

@@ -311,7 +311,7 @@ def test_situated_hidden_until_toggled(cfg, derived):
             x, y, z = p[s][e]
             f_w = cfg.vis.f_w
             assert np.allclose(msg["wrist"][s]["anchor_u"][e], [x * f_w / z, -y * f_w / z, f_w])
-        assert msg["wrist"][s]["offset"] == list(cfg.vis.offset)
+        assert msg["wrist"][s]["offset"] == cfg.vis.offset_for(s)
         assert msg["wrist"][s]["scale"] == cfg.vis.scale
 
 
@@ -350,7 +350,7 @@ def test_message_has_exactly_the_spec_fields_and_types(cfg, computer):
             assert w["anchor_u"][e][2] == cfg.vis.f_w
             assert type(w["in_front"][e]) is bool
         assert type(w["scale"]) is float and w["scale"] == cfg.vis.scale
-        assert _is_vec(w["offset"], 2) and w["offset"] == list(cfg.vis.offset)
+        assert _is_vec(w["offset"], 2) and w["offset"] == cfg.vis.offset_for(s)
         # Extras.
         assert w["reason"] is None or isinstance(w["reason"], str)
     assert msg["wrist"]["left"]["visible"] and msg["wrist"]["right"]["reason"] == "hidden"

@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from cafe import ARMS
 from cafe.service.stats import RateMeter, RollingStats
 
 
@@ -31,6 +32,10 @@ class LoopStats:
     """Whole tick: state read, controllers, command, physics [µs]."""
     pose_to_command_us: RollingStats = field(default_factory=lambda: RollingStats(2000))
     """Pose-datagram arrival → first torque command computed from it [µs]."""
+    solve_us: dict[str, RollingStats] = field(
+        default_factory=lambda: {side: RollingStats(5000) for side in ARMS}
+    )
+    """OSQP build + solve per arm per tick [µs]."""
     rate: RateMeter = field(default_factory=lambda: RateMeter(1000))
     ticks: int = 0
     missed_ticks: int = 0

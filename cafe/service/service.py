@@ -173,7 +173,9 @@ class Service:
             if ret.mode in WATCHED_MODES and now - self.last_pose_t[side] > timeout:
                 ret.hold(self.kin[side].T_world_ee(arm.q), now)
             cmd = self.command.arms[side]
-            self.controllers[side].compute(arm.q, arm.qd, ret.target, cmd.tau)
+            controller = self.controllers[side]
+            controller.compute(arm.q, arm.qd, ret.target, cmd.tau)
+            self.stats.solve_us[side].add(controller.last_solve_s * 1e6)
             cmd.gripper_closed = ret.gripper_closed
         t_done = clock()
         self.stats.compute_us.add((t_done - t_start) * 1e6)

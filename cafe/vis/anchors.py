@@ -146,7 +146,6 @@ def build_anchors(
     """
     f_w = float(vis.f_w)
     layout = vis.layout
-    offset = [float(vis.offset[0]), float(vis.offset[1])]
     anchor = np.empty(3)
     p_u = np.empty(3)
     wrist: dict[str, dict] = {}
@@ -181,7 +180,7 @@ def build_anchors(
             "anchor_u": anchor_msg,
             "in_front": in_front,
             "scale": float(vis.scale),
-            "offset": list(offset),
+            "offset": [float(v) for v in vis.offset_for(arm)],
         }
         if layout == "static":
             fx = vis.fixed_u[arm]

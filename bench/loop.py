@@ -1,0 +1,273 @@
+"""End-to-end loop benchmark: the full service on the simulated robot, under operator traffic.
+
+The service runs in this process (uvloop, real MuJoCo, real OSQP). A second process plays
+the operator over real sockets — the demo script as Xsens MVN datagrams at 60 Hz and
+controller JSON at 50 Hz — and subscribes to the ZeroMQ `anchors` topic to time its
+arrivals. Reported:
+
+- control tick lateness p50/p99/max [µs], missed ticks, achieved rate;
+- controller compute per tick (both arms) p50/p99 [µs], OSQP build+solve per arm p50/p99;
+- whole tick (state, controllers, command, physics) p50/p99 [µs];
+- pose-datagram arrival → first torque command computed from it p50/p99 [µs];
+- anchors period mean and jitter (std, p99 |error|) as seen by the subscriber [ms];
+- CPU use of the service process and of the operator process [% of one core].
+
+    python bench/loop.py --duration 60 --json bench/results/loop.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import multiprocessing as mp
+import os
+import platform
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _percentiles(values, ps=(50, 95, 99)) -> dict[str, float]:
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return {f"p{p}": float("nan") for p in ps} | {"max": float("nan"), "n": 0}
+    return {f"p{p}": float(np.percentile(v, p)) for p in ps} | {
+        "max": float(v.max()),
+        "mean": float(v.mean()),
+        "n": int(v.size),
+    }
+
+
+# ----------------------------------------------------------------------------- operator
+def operator_main(host, pose_port, ctrl_port, endpoint, duration, conn) -> None:
+    """The operator process: demo datagrams out, anchor arrival times in."""
+    import zmq
+
+    from cafe.service.demo import DemoOperator
+
+    async def run():
+        ctx = zmq.asyncio.Context()
+        sub = ctx.socket(zmq.SUB)
+        sub.setsockopt(zmq.SUBSCRIBE, b"anchors ")
+        sub.setsockopt(zmq.LINGER, 0)
+        sub.connect(endpoint)
+        arrivals: list[float] = []
+
+        async def listen():
+            while True:
+                await sub.recv()
+                arrivals.append(time.perf_counter())
+
+        op = DemoOperator(host, pose_port, ctrl_port)
+        tasks = [asyncio.ensure_future(op.run(time.perf_counter)), asyncio.ensure_future(listen())]
+        await asyncio.sleep(duration)
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        sub.close()
+        ctx.term()
+        return arrivals, op.sent_poses, op.sent_controller
+
+    import uvloop
+    import zmq.asyncio
+
+    cpu0 = time.process_time()
+    arrivals, poses, ctrls = uvloop.run(run())
+    conn.send(
+        {
+            "anchor_arrivals": arrivals,
+            "sent_poses": poses,
+            "sent_controller": ctrls,
+            "cpu_s": time.process_time() - cpu0,
+        }
+    )
+    conn.close()
+
+
+# ----------------------------------------------------------------------------- service
+async def run_service(cfg, duration: float, warmup: float) -> dict:
+    from cafe import ARMS
+    from cafe.service.service import Service
+
+    service = Service(cfg, print_status=False)
+    await service.startup()
+    parent, child = mp.get_context("spawn").Pipe()
+    proc = mp.get_context("spawn").Process(
+        target=operator_main,
+        args=(
+            cfg.network.host,
+            service.pose_port,
+            service.controller_port,
+            service.publisher.endpoint,
+            duration + warmup,
+            child,
+        ),
+        daemon=True,
+    )
+    proc.start()
+
+    stats = service.stats
+    samples: dict[str, list[float]] = {
+        k: []
+        for k in ("lateness", "compute", "tick", "pose_to_command", "solve_left", "solve_right")
+    }
+    # Collect every sample of the rolling buffers after the warm-up (each buffer holds
+    # 5000 ticks = 10 s; we drain it every second).
+    seen = {"lateness": 0, "compute": 0, "tick": 0, "pose_to_command": 0, "solve": 0}
+
+    def drain(reset: bool = False) -> None:
+        for key, buf in (
+            ("lateness", stats.lateness_us),
+            ("compute", stats.compute_us),
+            ("tick", stats.tick_us),
+            ("pose_to_command", stats.pose_to_command_us),
+        ):
+            new = buf.total - seen[key]
+            if not reset and new > 0:
+                samples[key].extend(_last(buf, new))
+            seen[key] = buf.total
+        new = stats.solve_us["left"].total - seen["solve"]
+        for side in ARMS:
+            if not reset and new > 0:
+                samples[f"solve_{side}"].extend(_last(stats.solve_us[side], new))
+        seen["solve"] = stats.solve_us["left"].total
+
+    main = asyncio.get_running_loop().create_task(service.main_loop())
+    await asyncio.sleep(warmup)
+    drain(reset=True)
+    missed0, ticks0, fallbacks0 = stats.missed_ticks, stats.ticks, service.qp_fallbacks()
+    counters0 = service.counters.as_dict()
+    cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < duration:
+        await asyncio.sleep(1.0)
+        drain()
+    elapsed = time.perf_counter() - t0
+    cpu1 = resource.getrusage(resource.RUSAGE_SELF)
+    missed, ticks = stats.missed_ticks - missed0, stats.ticks - ticks0
+    fallbacks = service.qp_fallbacks() - fallbacks0
+    counters = {k: v - counters0[k] for k, v in service.counters.as_dict().items()}
+    service.request_stop()
+    await main
+    op = parent.recv() if parent.poll(30) else {}
+    proc.join(5)
+
+    arrivals = np.asarray(op.get("anchor_arrivals", []))
+    arrivals = arrivals[arrivals >= arrivals[0] + warmup] if arrivals.size else arrivals
+    periods_ms = np.diff(arrivals) * 1e3
+    nominal_ms = 1e3 / cfg.vis.rate_hz
+    cpu_service = (cpu1.ru_utime + cpu1.ru_stime - cpu0.ru_utime - cpu0.ru_stime) / elapsed
+    return {
+        "duration_s": elapsed,
+        "ticks": ticks,
+        "rate_hz": ticks / elapsed,
+        "missed_ticks": missed,
+        "missed_fraction": missed / max(1, missed + ticks),
+        "qp_fallbacks": fallbacks,
+        "lateness_us": _percentiles(samples["lateness"]),
+        "compute_both_arms_us": _percentiles(samples["compute"]),
+        "tick_us": _percentiles(samples["tick"]),
+        "solve_us": {side: _percentiles(samples[f"solve_{side}"]) for side in ARMS},
+        "pose_to_command_us": _percentiles(samples["pose_to_command"]),
+        "anchors": {
+            "n": int(periods_ms.size),
+            "period_mean_ms": float(periods_ms.mean()) if periods_ms.size else float("nan"),
+            "rate_hz": float(1e3 / periods_ms.mean()) if periods_ms.size else float("nan"),
+            "period_std_ms": float(periods_ms.std()) if periods_ms.size else float("nan"),
+            "period_p99_abs_err_ms": float(np.percentile(np.abs(periods_ms - nominal_ms), 99))
+            if periods_ms.size
+            else float("nan"),
+        },
+        "cpu_percent": {
+            "service": 100.0 * cpu_service,
+            "operator": 100.0 * op.get("cpu_s", float("nan")) / (duration + warmup),
+        },
+        "counters": counters,
+        "sent": {"poses": op.get("sent_poses"), "controller": op.get("sent_controller")},
+    }
+
+
+def _last(buf, n: int) -> list[float]:
+    v = buf.values()
+    n = min(n, len(v))
+    if len(v) < buf._buf.shape[0]:  # not wrapped yet
+        return v[len(v) - n :].tolist()
+    i = buf._i  # next write position: the newest sample is at i-1
+    idx = (np.arange(i - n, i)) % v.shape[0]
+    return v[idx].tolist()
+
+
+def machine() -> dict:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "python": sys.version.split()[0]}
+
+
+def print_table(r: dict) -> None:
+    def row(name, d, unit="us"):
+        print(f"  {name:<34} {d['p50']:9.1f} {d['p99']:9.1f} {d['max']:9.1f}  {unit}")
+
+    print(f"\ncafe loop benchmark — {r['machine']['cpu']} ({r['machine']['cores']} cores)")
+    print(
+        f"  duration {r['duration_s']:.1f} s, ticks {r['ticks']}, rate {r['rate_hz']:.1f} Hz, "
+        f"missed {r['missed_ticks']} ({100 * r['missed_fraction']:.3f} %), "
+        f"QP fallbacks {r['qp_fallbacks']}"
+    )
+    print(f"  {'':<34} {'p50':>9} {'p99':>9} {'max':>9}")
+    row("tick lateness", r["lateness_us"])
+    row("control compute, both arms", r["compute_both_arms_us"])
+    row("whole tick (incl. physics)", r["tick_us"])
+    row("OSQP build+solve, left arm", r["solve_us"]["left"])
+    row("OSQP build+solve, right arm", r["solve_us"]["right"])
+    row("pose datagram -> torque command", r["pose_to_command_us"])
+    a = r["anchors"]
+    print(
+        f"  anchors: {a['rate_hz']:.2f} Hz (period {a['period_mean_ms']:.2f} ms, "
+        f"std {a['period_std_ms']:.2f} ms, p99 |err| {a['period_p99_abs_err_ms']:.2f} ms)"
+    )
+    c = r["cpu_percent"]
+    print(f"  CPU: service {c['service']:.0f} %, operator {c['operator']:.0f} % of one core")
+    print(f"  datagrams: {r['counters']}")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--duration", type=float, default=60.0, help="measured time [s]")
+    parser.add_argument("--warmup", type=float, default=3.0, help="ignored start [s]")
+    parser.add_argument("--config", default=None)
+    parser.add_argument("--json", default=None, help="write the results here")
+    args = parser.parse_args(argv)
+
+    from cafe.config import config_from_dict, load_config
+
+    cfg = load_config(args.config)
+    data = cfg.model_dump(mode="json")
+    # Free ports, so the benchmark can run beside a live server.
+    data["network"].update(pose_port=0, controller_port=0, zmq_pub="tcp://127.0.0.1:*")
+    cfg = config_from_dict(data, "bench")
+
+    import uvloop
+
+    result = uvloop.run(run_service(cfg, args.duration, args.warmup))
+    result["machine"] = machine()
+    result["command"] = "python bench/loop.py " + " ".join(argv or sys.argv[1:])
+    print_table(result)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=2))
+        print(f"  wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
