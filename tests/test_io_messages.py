@@ -159,3 +159,13 @@ def test_bind_error_is_a_cafe_error():
         assert isinstance(info.value, CafeError)
     with pytest.raises(PublisherError):
         Publisher("nonsense://x")
+
+
+@pytest.mark.parametrize("age", [pytest.param(12.5, id="finite"), pytest.param(math.inf, id="inf")])
+def test_plain_fast_path_gives_the_same_bytes(age):
+    msg = _state(age=age)
+    assert encode_pub("state", msg, plain=True) == encode_pub("state", msg)
+    assert b"Infinity" not in encode_pub("state", msg, plain=True)
+    # numpy values are still converted on the fast path (it falls back).
+    odd = {"a": [np.nan, np.float32(1.5)]}
+    assert encode_pub("x", odd, plain=True) == b'x {"a":[null,1.5]}'

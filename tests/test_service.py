@@ -118,17 +118,15 @@ async def test_fine_mode_rotates_and_recovers(svc_cfg):
         await operator.stream(REST, 1.0, ctrl={"right": ControllerRaw(trigger=0.9)})
         ee = pose_of((await reader.next("state"))["arms"]["right"], "ee_world")
         assert np.linalg.norm(pin.log3(before.rotation.T @ ee.rotation)) > 0.3
-        # Release: recovering, then natural alignment again.
-        operator.send_controller(right=ControllerRaw(trigger=0.0))
-        msg = await wait_for_state(
-            reader, lambda m: m["arms"]["right"]["mode"] == "recovering", 2.0, "recovering"
+        # Release (poses keep coming): recovering, then natural alignment again.
+        reader.drain()
+        streamer = asyncio.ensure_future(
+            operator.stream(REST, 4.0, ctrl={"right": ControllerRaw(trigger=0.0)})
         )
-
-        async def keep_streaming():
-            await operator.stream(REST, 4.0, ctrl={"right": ControllerRaw()})
-
-        streamer = asyncio.ensure_future(keep_streaming())
         try:
+            await wait_for_state(
+                reader, lambda m: m["arms"]["right"]["mode"] == "recovering", 2.0, "recovering"
+            )
             await wait_for_state(
                 reader, lambda m: m["arms"]["right"]["mode"] == "natural", 4.0, "natural"
             )

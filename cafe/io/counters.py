@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 
 @dataclass(slots=True)
@@ -34,4 +34,5 @@ class Counters:
 
     def as_dict(self) -> dict[str, int]:
         """All counters as a plain dict (for the `state` message)."""
-        return asdict(self)
+        # Not dataclasses.asdict: that deep-copies and costs ~90 µs per call at 30 Hz.
+        return {name: getattr(self, name) for name in self.__slots__}

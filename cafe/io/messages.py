@@ -8,6 +8,7 @@ input age before the first datagram). Extra fields are allowed by the protocol.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping
 
@@ -61,7 +62,7 @@ def arm_state(
         "q": _vec(q, 7, "q"),
         "tau": _vec(tau, 7, "tau"),
         "gripper": float(gripper),
-        "input_age_ms": float(input_age_ms),
+        "input_age_ms": float(input_age_ms) if math.isfinite(input_age_ms) else None,
         **extra,
     }
 
@@ -141,11 +142,26 @@ def _plain(obj, depth: int = 0):
     raise ProtocolError(f"cannot encode {type(obj).__name__}")
 
 
-def encode_pub(topic: str, obj) -> bytes:
-    """Frame a PUB message: `topic + b" " + compact JSON` (UTF-8, no NaN/inf ever)."""
+def encode_pub(topic: str, obj, *, plain: bool = False) -> bytes:
+    """Frame a PUB message: `topic + b" " + compact JSON` (UTF-8, no NaN/inf ever).
+
+    `plain=True` is the fast path for payloads built by this module's builders and by
+    `cafe.vis.build_anchors` (only str-keyed dicts, lists, str, int, float, bool, None):
+    they are dumped directly, and only if a non-finite float is found does the message
+    go through the full conversion (NaN/inf → null). Otherwise every value is checked
+    and converted first (numpy scalars and arrays, keys must be strings).
+    """
     if not topic or not topic.isascii() or any(ch.isspace() for ch in topic):
         raise ProtocolError(f"bad topic {topic!r}")
-    return topic.encode("ascii") + b" " + dumps_compact(_plain(obj))
+    body = None
+    if plain:
+        try:
+            body = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode("utf-8")
+        except (TypeError, ValueError):
+            body = None
+    if body is None:
+        body = dumps_compact(_plain(obj))
+    return topic.encode("ascii") + b" " + body
 
 
 def decode_pub(data: bytes) -> tuple[str, object]:
@@ -155,8 +171,6 @@ def decode_pub(data: bytes) -> tuple[str, object]:
     if not sep or not topic:
         raise ProtocolError("PUB message without topic")
     try:
-        import json
-
         return topic.decode("ascii"), json.loads(body)
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise ProtocolError(f"bad PUB message: {type(exc).__name__}") from None

@@ -40,10 +40,10 @@ class Publisher:
     def closed(self) -> bool:
         return self._sock.closed
 
-    def send(self, topic: str, obj) -> bool:
+    def send(self, topic: str, obj, *, plain: bool = False) -> bool:
         """Encode and publish one message; returns False (and counts) if it was dropped.
-        Raises `ProtocolError` if `obj` cannot be encoded."""
-        data = encode_pub(topic, obj)
+        Raises `ProtocolError` if `obj` cannot be encoded. `plain`: see `encode_pub`."""
+        data = encode_pub(topic, obj, plain=plain)
         if self._sock.closed:
             self.dropped += 1
             return False

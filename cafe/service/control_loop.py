@@ -40,6 +40,18 @@ class LoopStats:
     ticks: int = 0
     missed_ticks: int = 0
 
+    def summary(self) -> dict[str, float]:
+        """Percentiles over the rolling windows (tens of µs: call at a few Hz, not per tick)."""
+        return {
+            "rate_hz": self.rate.rate(),
+            "lateness_p50_us": self.lateness_us.percentile(50),
+            "lateness_p99_us": self.lateness_us.percentile(99),
+            "compute_p50_us": self.compute_us.percentile(50),
+            "compute_p99_us": self.compute_us.percentile(99),
+            "tick_p99_us": self.tick_us.percentile(99),
+            "pose_to_command_p99_us": self.pose_to_command_us.percentile(99),
+        }
+
 
 class ControlTask:
     """Runs `tick()` at `rate_hz` on absolute deadlines until `stop()`.
@@ -63,6 +75,9 @@ class ControlTask:
         self.spin_window = spin_window
         self._clock = clock
         self._running = False
+        self.ticked = asyncio.Event()
+        """Set after every tick: work that may wait a few ms (publishing) waits for it, so
+        it runs in the slack right after a tick instead of delaying the next one."""
 
     def stop(self) -> None:
         self._running = False
@@ -101,3 +116,4 @@ class ControlTask:
             stats.tick_us.add((clock() - start) * 1e6)
             stats.ticks += 1
             k += 1
+            self.ticked.set()

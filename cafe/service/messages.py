@@ -46,17 +46,18 @@ def state_message(
             view_visible=service.views.shown(side),
         )
     s = service.stats
+    m = service.loop_summary()
     loop = loop_state(
-        s.rate.rate(),
-        s.lateness_us.percentile(99),
-        s.compute_us.percentile(99),
+        m["rate_hz"],
+        m["lateness_p99_us"],
+        m["compute_p99_us"],
         s.missed_ticks,
         service.qp_fallbacks(),
         ticks=s.ticks,
-        lateness_p50_us=s.lateness_us.percentile(50),
-        compute_p50_us=s.compute_us.percentile(50),
-        tick_p99_us=s.tick_us.percentile(99),
-        pose_to_command_p99_us=s.pose_to_command_us.percentile(99),
+        lateness_p50_us=m["lateness_p50_us"],
+        compute_p50_us=m["compute_p50_us"],
+        tick_p99_us=m["tick_p99_us"],
+        pose_to_command_p99_us=m["pose_to_command_p99_us"],
         sim_time=state.t,
     )
     return build_state_message(seq, t, arms, loop, service.counters)

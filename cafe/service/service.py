@@ -36,6 +36,9 @@ from cafe.vis.anchors import AnchorComputer
 from cafe.vis.views import WristViews
 
 # Modes in which a lost pose stream must freeze the arm (idle and hold already hold it).
+SUMMARY_PERIOD = 0.5
+"""Loop percentiles in `state` and the status line are refreshed this often [s]."""
+
 WATCHED_MODES = frozenset(
     {Mode.NATURAL, Mode.FINE, Mode.RECOVERING, Mode.RELATIVE_ENGAGED, Mode.RELATIVE_IDLE}
 )
@@ -95,6 +98,8 @@ class Service:
         self._stop = asyncio.Event()
         self._signals = 0
         self._pub_seq = 0
+        self._summary: dict[str, float] = self.stats.summary()
+        self._summary_t = -np.inf
         self.started_at = 0.0
         self.exit_code = 0
 
@@ -205,9 +210,17 @@ class Service:
         T_world_ee = {side: self.kin[side].T_world_ee(state.arms[side].q) for side in ARMS}
         p_world_ee = {side: T.translation for side, T in T_world_ee.items()}
         seq = self._pub_seq
-        self.publisher.send("anchors", self.anchors.compute(state, seq, t, p_world_ee))
-        self.publisher.send("state", state_message(self, state, T_world_ee, seq, t))
+        self.publisher.send("anchors", self.anchors.compute(state, seq, t, p_world_ee), plain=True)
+        self.publisher.send("state", state_message(self, state, T_world_ee, seq, t), plain=True)
         self._pub_seq += 1
+
+    def loop_summary(self) -> dict[str, float]:
+        """Loop percentiles, recomputed at most every `SUMMARY_PERIOD` seconds."""
+        now = self.clock()
+        if now - self._summary_t > SUMMARY_PERIOD:
+            self._summary = self.stats.summary()
+            self._summary_t = now
+        return self._summary
 
     async def _publish_task(self) -> None:
         period = 1.0 / self.cfg.vis.rate_hz
@@ -220,6 +233,13 @@ class Service:
                 t0, k = self.clock(), 0
                 delay = 0.0
             await asyncio.sleep(max(delay, 0.0))
+            # Run in the slack right after a control tick, not into the next deadline.
+            ticked = self.control.ticked
+            ticked.clear()
+            try:
+                await asyncio.wait_for(ticked.wait(), timeout=period)
+            except TimeoutError:
+                pass  # control not running (start-up/shutdown): publish anyway
             self.publish_once()
             sync = getattr(self.hal, "sync_viewer", None)
             if sync is not None:
@@ -228,11 +248,12 @@ class Service:
     def status_line(self) -> str:
         s = self.stats
         c = self.counters
+        m = self.loop_summary()
         modes = " ".join(f"{side[0].upper()}={self.retargeters[side].mode.value}" for side in ARMS)
         return (
-            f"[cafe] t={self.clock() - self.started_at:6.1f}s rate={s.rate.rate():6.1f}Hz "
-            f"late_p99={s.lateness_us.percentile(99):5.0f}us "
-            f"compute_p99={s.compute_us.percentile(99):5.0f}us missed={s.missed_ticks} "
+            f"[cafe] t={self.clock() - self.started_at:6.1f}s rate={m['rate_hz']:6.1f}Hz "
+            f"late_p99={m['lateness_p99_us']:5.0f}us "
+            f"compute_p99={m['compute_p99_us']:5.0f}us missed={s.missed_ticks} "
             f"fallbacks={self.qp_fallbacks()} pose ok/bad={c.pose_ok}/{c.pose_bad} "
             f"ctrl ok/bad={c.controller_ok}/{c.controller_bad} {modes}"
         )
