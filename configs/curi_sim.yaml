@@ -61,9 +61,16 @@ control:
   rate_hz: 500.0
   stiffness_translation: [400.0, 400.0, 400.0]   # [N/m]
   stiffness_rotation: [30.0, 30.0, 30.0]         # [Nm/rad]
-  damping_ratio: 1.0
+  damping_ratio: 1.0             # critical damping of the impedance model
+  decoupled_inertia: true        # forces move, torques turn the gripper (false: classic impedance)
   contact_force_max: 20.0        # [N]
   contact_torque_max: 3.0        # [Nm]
+  horizon: 3                     # MPC steps: one control period, then horizon_dt each
+  horizon_dt: 0.02               # [s]
+  posture_weight: 1.0            # null-space posture toward home_q
+  posture_stiffness: 20.0        # [1/s^2]
+  brake_acceleration: [7.5, 3.75, 5.0, 6.25, 7.5, 10.0, 10.0]   # near joint limits [rad/s^2]
+  time_limit: 0.0008             # OSQP time limit per solve [s]; over it -> fallback law
 
 network:
   host: 127.0.0.1

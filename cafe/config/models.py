@@ -213,10 +213,10 @@ class ControlConfig(Strict):
     """Rotational stiffness per axis [Nm/rad]."""
     damping_ratio: PosFloat = 1.0
     """ζ of the impedance model; 1 = critically damped."""
-    horizon: Annotated[int, Field(ge=1, le=20)] = 5
-    """Number of MPC steps."""
-    horizon_dt: PosFloat = 0.01
-    """Step of the MPC prediction [s]."""
+    horizon: Annotated[int, Field(ge=1, le=20)] = 3
+    """Number of MPC steps: the first lasts one control period, the others `horizon_dt`."""
+    horizon_dt: PosFloat = 0.02
+    """Step of the MPC prediction after the first [s]."""
     posture_weight: NonNegFloat = 1.0
     """Weight of the null-space posture task (held at `home_q`) [(rad/s²)⁻²]."""
     posture_stiffness: NonNegFloat = 20.0
@@ -227,11 +227,19 @@ class ControlConfig(Strict):
     """Bound on the impedance (contact) torque [Nm]."""
     time_limit: PosFloat = 0.0008
     """OSQP time limit per solve [s]."""
+    decoupled_inertia: bool = True
+    """Impedance inertia: True = only the translational/rotational diagonal blocks of the
+    arm's operational-space inertia (forces move, torques turn the gripper); False = the
+    full, coupled one (classic Cartesian impedance)."""
+    brake_acceleration: Vec7 = [7.5, 3.75, 5.0, 6.25, 7.5, 10.0, 10.0]
+    """Joint deceleration the controller counts on near a position limit [rad/s²] (half the
+    Franka's maximum joint accelerations): velocities are bounded by √(2 a d) at a distance
+    d from the limit (margin included)."""
     weight_translation: PosFloat = 1.0
     """Weight of the translational impedance-tracking residual [(m/s²)⁻²]."""
-    weight_rotation: PosFloat = 0.1
+    weight_rotation: PosFloat = 0.01
     """Weight of the rotational impedance-tracking residual [(rad/s²)⁻²]."""
-    smoothness_weight: NonNegFloat = 1e-3
+    smoothness_weight: NonNegFloat = 1e-5
     """Weight on the change of joint acceleration between steps [(rad/s²)⁻²]."""
     slack_weight_velocity: PosFloat = 1e4
     """Penalty on violating the joint velocity limits [(rad/s)⁻²]."""
@@ -239,9 +247,10 @@ class ControlConfig(Strict):
     """Penalty on violating the joint position limits (with margin) [rad⁻²]."""
     eps_abs: PosFloat = 1e-3
     """OSQP absolute tolerance."""
-    eps_rel: PosFloat = 1e-3
-    """OSQP relative tolerance."""
-    max_iter: Annotated[int, Field(ge=10, le=100000)] = 200
+    eps_rel: PosFloat = 1e-2
+    """OSQP relative tolerance (1e-2 halves the iterations of 1e-3 with no visible change in
+    the closed loop: the problem is re-solved, warm-started, every tick)."""
+    max_iter: Annotated[int, Field(ge=10, le=100000)] = 400
     """OSQP iteration limit per solve (reaching it is a fallback)."""
     gripper_open_width: PosFloat = 0.08
     """Finger opening commanded when the gripper is open [m]."""

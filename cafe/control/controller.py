@@ -50,8 +50,9 @@ class ArmController:
     the 7-DoF arm model in the world frame (`cafe.robot.panda.load_arm_model`).
 
     Statistics: `fallbacks` (every non-SOLVED tick), `counts[status]`, `last_status`,
-    `last_solve_s` (QP build + OSQP update/solve wall time of the last tick [s]),
-    `last_compute_s` (the whole `compute` [s]), `last_iterations`, `last_osqp_status`.
+    `last_build_s` (pinocchio terms + impedance + QP build [s]), `last_solve_s` (OSQP
+    update + solve [s]), `last_compute_s` (the whole `compute` [s]), `last_iterations`,
+    `last_osqp_status` (all wall clock, of the last tick).
     """
 
     def __init__(self, model: pin.Model, cfg: CafeConfig, side: str) -> None:
@@ -85,6 +86,7 @@ class ArmController:
             tau_max=self.tau_max,
             tau_rate_max=self.tau_rate_max,
             q_home=self.q_home,
+            qdd_brake=np.asarray(cc.brake_acceleration, dtype=float),
             posture_stiffness=cc.posture_stiffness,
             w_translation=cc.weight_translation,
             w_rotation=cc.weight_rotation,
@@ -100,6 +102,7 @@ class ArmController:
             cc.damping_ratio,
             cc.contact_force_max,
             cc.contact_torque_max,
+            decoupled=cc.decoupled_inertia,
         )
         self.qp = MpcQP(self.params)
 
@@ -128,8 +131,10 @@ class ArmController:
         self.counts = {s: 0 for s in ControlStatus}
         """Ticks per status."""
         self.last_status = ControlStatus.SOLVED
+        self.last_build_s = 0.0
+        """Model terms + impedance + QP build of the last tick, wall clock [s]."""
         self.last_solve_s = 0.0
-        """QP build + OSQP update and solve of the last tick, wall clock [s]."""
+        """OSQP update (values, refactorisation) + solve of the last tick, wall clock [s]."""
         self.last_compute_s = 0.0
         """Whole `compute()` of the last tick, wall clock [s]."""
         self.last_iterations = 0
@@ -183,13 +188,17 @@ class ArmController:
             # Nothing trustworthy to compute from: hold the last torque.
             tau[:] = self.tau_prev
             status = ControlStatus.FALLBACK_NAN
+            self.last_build_s = 0.0
             self.last_solve_s = 0.0
         else:
             self._q_last[:] = q
             t1 = time.perf_counter_ns()
             self._prepare(q, qd, p_t, R_t)
+            t2 = time.perf_counter_ns()
             osqp_status = self.solver.solve()
-            self.last_solve_s = (time.perf_counter_ns() - t1) * 1e-9
+            t3 = time.perf_counter_ns()
+            self.last_build_s = (t2 - t1) * 1e-9
+            self.last_solve_s = (t3 - t2) * 1e-9
             self.last_osqp_status = osqp_status
             self.last_iterations = self.solver.iterations
             x = self.solver.x
@@ -257,6 +266,7 @@ class ArmController:
         """Counters for status lines and benchmarks."""
         out: dict[str, float | int] = {s.value: self.counts[s] for s in _STATUSES}
         out["fallbacks"] = self.fallbacks
+        out["last_build_us"] = self.last_build_s * 1e6
         out["last_solve_us"] = self.last_solve_s * 1e6
         out["last_iterations"] = self.last_iterations
         return out

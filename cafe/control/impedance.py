@@ -1,14 +1,25 @@
 """The Cartesian impedance model the end effector should follow (world frame).
 
-    Λ(q) ẍ + D ẋ + K e = 0,   e = [p_world_ee − p_world_target ; log3(R_world_ee R_world_target^T)]
+    Λ_d ẍ + D ẋ + K e = 0,   e = [p_world_ee − p_world_target ; log3(R_world_ee R_world_target^T)]
 
-with Λ = (J M⁻¹ J^T)⁻¹ the arm's own operational-space inertia, K the configured stiffness
-and D the critical ("factorization design") damping D = 2ζ K^½ S^-½ K^½, S = K^½ Λ⁻¹ K^½.
-With the natural inertia as the impedance mass, the wrench the arm exerts on a blocking
-object is exactly the spring-damper wrench F = K e + D ẋ, so clipping F (translation to
-`contact_force_max`, rotation to `contact_torque_max`) bounds the contact force. The clip
-is a per-part scale s ∈ (0, 1] on K and D, computed at the current state and then held over
-the MPC horizon, so that the predicted impedance stays linear in the decision variables.
+K is the configured stiffness, D the critical ("factorization design") damping
+D = 2ζ K^½ S^-½ K^½ with S = K^½ Λ_d⁻¹ K^½, and the impedance inertia Λ_d comes from the
+arm itself: Λ⁻¹ = J M⁻¹ J^T (the inverse operational-space inertia at the TCP).
+
+- `decoupled=True` (default): Λ_d⁻¹ keeps only the translational and rotational diagonal
+  blocks of Λ⁻¹. A force then only accelerates the TCP, a torque only turns it: a 10 cm
+  step barely tilts the gripper and a 30° turn barely moves the TCP.
+- `decoupled=False`: Λ_d = Λ, the classic Cartesian impedance τ = Jᵀ(−K e − D ẋ) + h; a
+  pure torque at the TCP also pushes it sideways (several cm for a 30° step).
+
+The spring-damper wrench F = K e + D ẋ is clipped (its translational part to
+`contact_force_max`, its rotational part to `contact_torque_max`) and ẍ_des = −Λ_d⁻¹ F_clipped.
+In a static contact the arm then exerts W = Λ Λ_d⁻¹ F_clipped: exactly F_clipped with the
+natural inertia; with the decoupled one exactly F_clipped's force when the contact
+transmits no torque, and a few per cent more when it does (the finger pads flat on a
+table). The clip is a per-part scale s ∈ (0, 1] on K and D, computed at the current state
+and held over the MPC horizon, so that the predicted impedance stays linear in the QP's
+decision variables.
 """
 
 from __future__ import annotations
@@ -30,6 +41,7 @@ class ImpedanceModel:
         force_max: float,
         torque_max: float,
         eig_floor: float = 1.0,
+        decoupled: bool = True,
     ) -> None:
         k = np.concatenate([np.asarray(stiffness_translation), np.asarray(stiffness_rotation)])
         self.K = np.diag(k)
@@ -43,10 +55,13 @@ class ImpedanceModel:
         """Bound on the rotational part of F [Nm]."""
         self.eig_floor = float(eig_floor)
         """Floor on the eigenvalues of S [1/s²] (near singularities Λ⁻¹ loses rank)."""
+        self.decoupled = bool(decoupled)
+        """Use only the diagonal blocks of Λ⁻¹ (see the module docstring)."""
         self.e = np.zeros(6)
         """Pose error [m | rad], world axes."""
         self.B = np.zeros((6, 6))
-        """Λ⁻¹ = J M⁻¹ J^T [1/kg, ...]."""
+        """Λ_d⁻¹: J M⁻¹ J^T, or its translational/rotational diagonal blocks when decoupled
+        [1/kg | 1/(kg m²)]."""
         self.D = np.zeros((6, 6))
         """Damping [N s/m | Nm s/rad]."""
         self.F = np.zeros(6)
@@ -60,12 +75,12 @@ class ImpedanceModel:
         self.F_clipped = np.zeros(6)
         """diag(scale) F [N | Nm]."""
         self.xdd_des = np.zeros(6)
-        """Desired TCP acceleration −Λ⁻¹ F_clipped [m/s² | rad/s²]."""
+        """Desired TCP acceleration −Λ_d⁻¹ F_clipped [m/s² | rad/s²]."""
         self._tmp6 = np.zeros((6, 6))
         self._tmp67 = np.zeros((6, 7))
 
     def update(self, terms: ModelTerms, p_world_target: np.ndarray, R_world_target: np.ndarray):
-        """Errors, Λ⁻¹, damping and the clipped wrench at the state stored in `terms`."""
+        """Errors, Λ_d⁻¹, damping and the clipped wrench at the state stored in `terms`."""
         e = self.e
         np.subtract(terms.p_world_ee, p_world_target, out=e[:3])
         e[3:] = pin.log3(terms.R_world_ee @ R_world_target.T)
@@ -74,6 +89,9 @@ class ImpedanceModel:
         np.dot(self._tmp67, terms.J_world_ee.T, out=self.B)
         self.B += self.B.T
         self.B *= 0.5
+        if self.decoupled:
+            self.B[:3, 3:] = 0.0
+            self.B[3:, :3] = 0.0
         # D = 2ζ K^½ S^-½ K^½ with S = K^½ B K^½ (eigenvalues floored).
         S = self._tmp6
         np.multiply(self.B, self._kk, out=S)

@@ -23,12 +23,15 @@ Cost (½ xᵀ P x + qᵀ x), per step k = 0..N-1:
 Constraints (rows, m = 28 N − 7):
 
     q_min + margin ≤ q_k − σ_q,k ≤ q_max − margin        k = 1..N      (soft position)
-    −q̇_max ≤ q̇_k − σ_v,k ≤ q̇_max                         k = 1..N      (soft velocity)
+    v_lo,k ≤ q̇_k − σ_v,k ≤ v_hi,k                         k = 1..N      (soft velocity)
     −τ_max ≤ M q̈_k + h ≤ τ_max                            k = 0..N-1    (torque)
     |M q̈_0 + h − τ_prev| ≤ τ̇_max dt_0                                    (torque rate, row 0)
     |M (q̈_k − q̈_{k−1})| ≤ τ̇_max dt_{k−1}                  k = 1..N-1    (torque rate)
 
-The hard rows are always feasible (hold τ_prev), the rest is soft: the QP never becomes
+with v_hi,k = min(q̇_max, √(2 q̈_brake (q_max − margin − q̄_k))) (and v_lo,k mirrored),
+q̄_k = q + t_k q̇: the velocity limit tightened near a position bound so that the arm can
+still brake in time beyond the short horizon (signed root: beyond the bound it must move
+back). The hard rows are always feasible (hold τ_prev), the rest is soft: the QP never becomes
 infeasible. `P` (upper triangle) and `A` keep one sparsity pattern for the life of the
 object; `build()` rewrites the value arrays `Px`, `Ax`, `q`, `l`, `u` in place.
 """
@@ -66,12 +69,15 @@ class MpcParams:
     """Torque-rate bound [Nm/s]."""
     q_home: np.ndarray
     """Posture held in the null space [rad]."""
+    qdd_brake: np.ndarray
+    """Deceleration assumed available near a position bound [rad/s²]: the velocity bound
+    tightens to √(2 q̈_brake d) at a distance d from it."""
     posture_stiffness: float
     """K_p of the posture task [1/s²]."""
     w_translation: float = 1.0
-    w_rotation: float = 0.1
+    w_rotation: float = 0.01
     w_posture: float = 1.0
-    w_smooth: float = 1e-3
+    w_smooth: float = 1e-5
     w_reg: float = 1e-6
     w_slack_velocity: float = 1e4
     w_slack_position: float = 1e5
@@ -222,6 +228,7 @@ class MpcQP:
         self._t1 = self.t[1:, None].copy()
         self._tN = self.t[:N, None].copy()
         self._drift = np.zeros((N, NV))
+        self._two_brake = 2.0 * np.asarray(p.qdd_brake, dtype=float)
         self._lo_pos = self.l[self.r_pos].reshape(N, NV)
         self._hi_pos = self.u[self.r_pos].reshape(N, NV)
         self._lo_vel = self.l[self.r_vel].reshape(N, NV)
@@ -324,10 +331,23 @@ class MpcQP:
         drift += q
         np.subtract(p.q_min, drift, out=self._lo_pos)
         np.subtract(p.q_max, drift, out=self._hi_pos)
-        np.subtract(-p.qd_max, qd, out=self._lo_vel[0])
-        np.subtract(p.qd_max, qd, out=self._hi_vel[0])
-        self._lo_vel[1:] = self._lo_vel[0]
-        self._hi_vel[1:] = self._hi_vel[0]
+        # Velocity bounds: the limit, tightened near a position bound to the speed from
+        # which `qdd_brake` still stops in time, |q̇| ≤ √(2 q̈_brake d) (d = the distance
+        # left at the drifting position; negative beyond it: move back).
+        v_hi, v_lo = self._hi_vel, self._lo_vel
+        np.abs(self._hi_pos, out=v_hi)
+        v_hi *= self._two_brake
+        np.sqrt(v_hi, out=v_hi)
+        np.copysign(v_hi, self._hi_pos, out=v_hi)
+        np.minimum(v_hi, p.qd_max, out=v_hi)
+        np.abs(self._lo_pos, out=v_lo)
+        v_lo *= self._two_brake
+        np.sqrt(v_lo, out=v_lo)
+        np.copysign(v_lo, self._lo_pos, out=v_lo)
+        np.maximum(v_lo, -p.qd_max, out=v_lo)
+        np.maximum(v_hi, v_lo, out=v_hi)
+        v_hi -= qd
+        v_lo -= qd
         h = terms.h
         lo_t, hi_t = self._lo_tau, self._hi_tau
         np.subtract(-p.tau_max, h, out=lo_t[-1])

@@ -1,8 +1,9 @@
 """One OSQP instance per arm: set up once, then values-only updates and warm-started solves.
 
-OSQP's `solve()` releases the GIL for the duration of the C solve (pybind11
-`gil_scoped_release` in osqp-python's bindings; checked in tests/test_control_solver.py),
-so the two arms' solves can run concurrently in a thread pool.
+OSQP 1.x releases the GIL during `solve()` but holds it during `update(Px=, Ax=)` (the
+KKT refactorisation, the larger half of the time): `bench/solver.py` measures both. With
+two cores and both the build (numpy/pinocchio, GIL held) and the refactorisation holding
+the GIL, a thread pool buys nothing, so the service solves on the loop thread.
 """
 
 from __future__ import annotations

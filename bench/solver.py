@@ -1,0 +1,289 @@
+"""Controller benchmark: OSQP build+solve time per arm along a teleoperation trajectory.
+
+Both arms of the MuJoCo simulation are driven in lock-step (no wall-clock pacing) by their
+`ArmController`s while each end-effector target follows a smooth Lissajous curve around the
+home TCP (±8/10/6 cm, 0.25-0.4 Hz, with a ±15° orientation wobble), i.e. faster than a
+typical operator. After a warm-up, every tick records with `time.perf_counter_ns`:
+
+- `solve`: OSQP update (new values, KKT refactorisation) + solve
+  (`ArmController.last_solve_s`) per arm;
+- `build`: pinocchio terms + impedance model + QP build (`ArmController.last_build_s`);
+- `compute`: the whole `ArmController.compute()` (build, solve, torque, clipping);
+- OSQP iterations and the status counts (fallbacks).
+
+It also checks whether OSQP releases the GIL: a thread runs long solves while the main
+thread counts its own loop iterations and records its longest stall.
+
+    python bench/solver.py --ticks 6000 --json bench/results/solver.json
+
+Numbers depend on the machine and its load: this is not a test.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from cafe import ARMS  # noqa: E402
+from cafe.config import load_config  # noqa: E402
+from cafe.control import ArmController  # noqa: E402
+from cafe.robot.hal import RobotCommand  # noqa: E402
+from cafe.robot.mujoco_backend import MujocoRobot  # noqa: E402
+from cafe.robot.panda import load_arm_model  # noqa: E402
+
+
+def _stats(values_us: np.ndarray) -> dict[str, float]:
+    v = np.asarray(values_us, dtype=float)
+    return {
+        "p50": float(np.percentile(v, 50)),
+        "p95": float(np.percentile(v, 95)),
+        "p99": float(np.percentile(v, 99)),
+        "max": float(v.max()),
+        "mean": float(v.mean()),
+        "n": int(v.size),
+    }
+
+
+def lissajous_target(T_world_home: pin.SE3, t: float, mirror: float) -> pin.SE3:
+    """Target at time `t` [s]: the home TCP pose plus a Lissajous offset (y mirrored for
+    the right arm so the two arms move symmetrically)."""
+    amp = np.array([0.08, 0.10, 0.06])
+    w = 2 * np.pi * np.array([0.25, 0.4, 0.33])
+    off = amp * np.sin(w * t + np.array([0.0, 0.5, 1.0]))
+    off[1] *= mirror
+    rv = np.deg2rad(15.0) * np.sin(2 * np.pi * np.array([0.2, 0.3, 0.15]) * t)
+    rv[[0, 2]] *= mirror
+    return pin.SE3(pin.exp3(rv) @ T_world_home.rotation, T_world_home.translation + off)
+
+
+def run(cfg, ticks: int, warmup: int) -> dict:
+    dt = 1.0 / cfg.control.rate_hz
+    robot = MujocoRobot(cfg)
+    robot.start()
+    ctl = {s: ArmController(load_arm_model(cfg.robot.arms[s].base.se3()), cfg, s) for s in ARMS}
+    state = robot.read_state()
+    home = {}
+    for s, c in ctl.items():
+        c.reset(state.arms[s].q)
+        c.terms.update(state.arms[s].q, np.zeros(7))
+        home[s] = pin.SE3(c.terms.R_world_ee.copy(), c.terms.p_world_ee.copy())
+    cmd = RobotCommand()
+    n = ticks
+    solve_ns = {s: np.zeros(n) for s in ARMS}
+    build_ns = {s: np.zeros(n) for s in ARMS}
+    compute_ns = {s: np.zeros(n) for s in ARMS}
+    iters = {s: np.zeros(n, dtype=int) for s in ARMS}
+    track_err = {s: np.zeros(n) for s in ARMS}
+    mirror = {"left": 1.0, "right": -1.0}
+    for k in range(warmup + n):
+        t = k * dt
+        state = robot.read_state()
+        for s, c in ctl.items():
+            target = lissajous_target(home[s], t, mirror[s])
+            arm = state.arms[s]
+            t0 = time.perf_counter_ns()
+            c.compute(arm.q, arm.qd, target, cmd.arms[s].tau)
+            t1 = time.perf_counter_ns()
+            i = k - warmup
+            if i >= 0:
+                compute_ns[s][i] = t1 - t0
+                solve_ns[s][i] = c.last_solve_s * 1e9
+                build_ns[s][i] = c.last_build_s * 1e9
+                iters[s][i] = c.last_iterations
+                track_err[s][i] = float(np.linalg.norm(c.impedance.e[:3]))
+        robot.write_command(cmd)
+        robot.advance(dt)
+    out = {}
+    for s, c in ctl.items():
+        out[s] = {
+            "solve_us": _stats(solve_ns[s] / 1e3),
+            "build_us": _stats(build_ns[s] / 1e3),
+            "compute_us": _stats(compute_ns[s] / 1e3),
+            "iterations": _stats(iters[s]),
+            "tracking_error_mm": _stats(track_err[s] * 1e3),
+            "status_counts": {st.value: n_ for st, n_ in c.counts.items()},
+            "fallbacks": c.fallbacks,
+            "qp_size": {"n": c.qp.n, "m": c.qp.m, "nnz_P": len(c.qp.Px), "nnz_A": len(c.qp.Ax)},
+        }
+    return out
+
+
+def gil_check(duration_s: float = 0.05) -> dict:
+    """Does `OSQP.solve()` release the GIL? And `OSQP.update(Px=..., Ax=...)`?
+
+    A thread runs one long solve (a random sparse QP, fixed iteration count), or a series
+    of matrix updates (each refactorises the KKT system); meanwhile the main thread spins
+    and records its longest stall. A stall close to the whole call = the GIL was held."""
+    import osqp
+    import scipy.sparse as sp
+
+    n, m = 400, 600
+    Pd = sp.random(n, n, density=0.05, random_state=1)
+    P = sp.triu(Pd @ Pd.T + sp.eye(n)).tocsc()
+    A = sp.random(m, n, density=0.05, random_state=2).tocsc()
+    rng = np.random.default_rng(0)
+    solver = osqp.OSQP()
+    solver.setup(
+        P=P,
+        q=rng.standard_normal(n),
+        A=A,
+        l=-np.ones(m),
+        u=np.ones(m),
+        verbose=False,
+        warm_starting=False,
+        max_iter=400,
+        eps_abs=1e-12,
+        eps_rel=1e-12,
+        adaptive_rho=0,
+        check_termination=0,
+    )
+
+    def probe(job) -> dict:
+        done = threading.Event()
+        span = [0.0, 0.0]
+
+        def worker():
+            span[0] = time.perf_counter()
+            job()
+            span[1] = time.perf_counter()
+            done.set()
+
+        th = threading.Thread(target=worker)
+        th.start()
+        last = time.perf_counter()
+        stall = 0.0
+        spins = 0
+        while not done.is_set():
+            now = time.perf_counter()
+            stall = max(stall, now - last)
+            last = now
+            spins += 1
+        th.join()
+        return {
+            "call_ms": (span[1] - span[0]) * 1e3,
+            "longest_stall_ms": stall * 1e3,
+            "main_thread_spins": spins,
+        }
+
+    solve = probe(lambda: solver.solve(raise_error=False))
+    Px, Ax = P.data.copy(), A.data.copy()
+
+    def updates():
+        for _ in range(5):
+            solver.update(Px=Px, Ax=Ax)
+
+    update = probe(updates)
+    update["calls"] = 5
+    return {
+        "solve": solve | {"releases_gil": solve["longest_stall_ms"] < 0.25 * solve["call_ms"]},
+        "update_matrices": update
+        | {"releases_gil": update["longest_stall_ms"] < 0.25 * update["call_ms"] / 5},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--config", default=None, help="YAML config (default: configs/curi_sim.yaml)")
+    ap.add_argument("--ticks", type=int, default=6000, help="measured ticks (solves per arm)")
+    ap.add_argument("--warmup", type=int, default=500, help="ticks before measuring")
+    ap.add_argument("--horizon", type=int, default=None, help="override control.horizon")
+    ap.add_argument("--horizon-dt", type=float, default=None, help="override control.horizon_dt")
+    ap.add_argument("--time-limit", type=float, default=None, help="override control.time_limit")
+    ap.add_argument("--no-gil", action="store_true", help="skip the GIL check")
+    ap.add_argument("--json", type=Path, default=None, help="write the results here")
+    args = ap.parse_args(argv)
+
+    cfg = load_config(args.config) if args.config else load_config()
+    over = {
+        k: v
+        for k, v in (
+            ("horizon", args.horizon),
+            ("horizon_dt", args.horizon_dt),
+            ("time_limit", args.time_limit),
+        )
+        if v is not None
+    }
+    if over:
+        cfg = cfg.model_copy(update={"control": cfg.control.model_copy(update=over)})
+
+    t0 = time.perf_counter()
+    res = run(cfg, args.ticks, args.warmup)
+    wall = time.perf_counter() - t0
+    gil = None if args.no_gil else gil_check()
+
+    cc = cfg.control
+    print(
+        f"cafe controller benchmark: {args.ticks} ticks after {args.warmup} warm-up, "
+        f"horizon {cc.horizon} x {cc.horizon_dt * 1e3:.0f} ms, time limit "
+        f"{cc.time_limit * 1e3:.2f} ms, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}"
+    )
+    hdr = f"{'arm':6s} {'what':22s} {'p50':>8s} {'p95':>8s} {'p99':>8s} {'max':>9s}"
+    print(hdr)
+    print("-" * len(hdr))
+    for s, r in res.items():
+        for key, label in (
+            ("solve_us", "OSQP update+solve [us]"),
+            ("build_us", "terms+QP build [us]"),
+            ("compute_us", "compute [us]"),
+            ("iterations", "OSQP iterations"),
+            ("tracking_error_mm", "tracking error [mm]"),
+        ):
+            st = r[key]
+            print(
+                f"{s:6s} {label:22s} {st['p50']:8.1f} {st['p95']:8.1f} {st['p99']:8.1f} "
+                f"{st['max']:9.1f}"
+            )
+        counts = ", ".join(f"{k} {v}" for k, v in r["status_counts"].items())
+        print(f"{s:6s} status: {counts}")
+    q = res["left"]["qp_size"]
+    print(f"QP: n={q['n']} m={q['m']} nnz(P)={q['nnz_P']} nnz(A)={q['nnz_A']}; wall {wall:.1f} s")
+    if gil:
+        for k, g in gil.items():
+            print(
+                f"GIL during OSQP {k}: {'released' if g['releases_gil'] else 'HELD'} "
+                f"(call {g['call_ms']:.1f} ms, main-thread longest stall "
+                f"{g['longest_stall_ms']:.2f} ms)"
+            )
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        doc = {
+            "benchmark": "solver",
+            "command": " ".join(["python", "bench/solver.py", *(argv or sys.argv[1:])]),
+            "machine": {
+                "cpus": os.cpu_count(),
+                "load_avg_1min": os.getloadavg()[0],
+                "python": platform.python_version(),
+                "platform": platform.platform(),
+            },
+            "config": {
+                "horizon": cc.horizon,
+                "horizon_dt": cc.horizon_dt,
+                "time_limit": cc.time_limit,
+                "eps_abs": cc.eps_abs,
+                "eps_rel": cc.eps_rel,
+                "max_iter": cc.max_iter,
+            },
+            "ticks": args.ticks,
+            "warmup": args.warmup,
+            "arms": res,
+            "gil": gil,
+            "wall_s": wall,
+        }
+        args.json.write_text(json.dumps(doc, indent=2))
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,269 @@
+"""The MPC QP builder, the solver wrapper and `ArmController` without a simulation."""
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from cafe.control import ArmController, ControlSetupError, ControlStatus
+from cafe.control.qp import _triangular_coefficients
+from cafe.robot.panda import load_arm_model
+
+NV = 7
+
+
+def control_cfg(cfg, **control):
+    """`cfg` with control overrides; a generous OSQP time limit keeps tests independent of
+    the machine's speed (the time limit is wall clock)."""
+    return cfg.model_copy(
+        update={"control": cfg.control.model_copy(update={"time_limit": 0.1, **control})}
+    )
+
+
+@pytest.fixture(scope="module")
+def model_left(cfg):
+    return load_arm_model(cfg.robot.arms["left"].base.se3())
+
+
+@pytest.fixture()
+def ctl(cfg, model_left):
+    return ArmController(model_left, control_cfg(cfg), "left")
+
+
+def random_state(ctl, rng):
+    q = ctl.q_home + rng.uniform(-0.3, 0.3, NV)
+    qd = rng.uniform(-0.5, 0.5, NV)
+    return q, qd
+
+
+def reference_qp(ctl, q, qd, tau_prev, qdd_prev):
+    """Dense P, q, A, l, u written directly from the formulas in cafe/control/qp.py."""
+    p, t_, imp = ctl.params, ctl.terms, ctl.impedance
+    N, na = p.horizon, NV * p.horizon
+    n, m = 3 * na, 4 * na - NV
+    dts = np.array([p.dt_control] + [p.dt] * (N - 1))
+    t = np.concatenate([[0.0], np.cumsum(dts)])
+    J, M, h, B = t_.J_world_ee, t_.M, t_.h, imp.B
+    P = np.zeros((n, n))
+    c = np.zeros(n)
+    W = np.diag([p.w_translation] * 3 + [p.w_rotation] * 3)
+
+    def dq(k):  # ∂(q_k − q − t_k q̇)/∂q̈, 7 x na
+        out = np.zeros((NV, na))
+        for j in range(k):
+            out[:, j * NV : (j + 1) * NV] = dts[j] * (t[k] - t[j] - dts[j] / 2) * np.eye(NV)
+        return out
+
+    def dqd(k):
+        out = np.zeros((NV, na))
+        for j in range(k):
+            out[:, j * NV : (j + 1) * NV] = dts[j] * np.eye(NV)
+        return out
+
+    for k in range(N):
+        sel = np.zeros((NV, na))
+        sel[:, k * NV : (k + 1) * NV] = np.eye(NV)
+        # r_k = J q̈_k + J̇q̇ + B (Ks (e + J (q_k − q)) + Ds J q̇_k)
+        Gk = J @ sel + B @ imp.Ks @ J @ dq(k) + B @ imp.Ds @ J @ dqd(k)
+        ck = t_.a_world_ee_bias + B @ imp.Ks @ (imp.e + t[k] * J @ qd) + B @ imp.Ds @ J @ qd
+        P[:na, :na] += Gk.T @ W @ Gk
+        c[:na] += Gk.T @ W @ ck
+        # posture
+        Jp = J.T @ np.linalg.inv(J @ J.T + p.null_damping**2 * np.eye(6))
+        Nn = np.eye(NV) - Jp @ J
+        a_post = p.posture_stiffness * (p.q_home - q) - 2 * np.sqrt(p.posture_stiffness) * qd
+        P[:na, :na] += p.w_posture * sel.T @ Nn.T @ Nn @ sel
+        c[:na] -= p.w_posture * sel.T @ Nn.T @ Nn @ a_post
+        # smoothness and regularisation
+        prev = np.zeros((NV, na))
+        if k > 0:
+            prev[:, (k - 1) * NV : k * NV] = np.eye(NV)
+        D = sel - prev
+        P[:na, :na] += p.w_smooth * D.T @ D + p.w_reg * sel.T @ sel
+        if k == 0:
+            c[:na] -= p.w_smooth * sel.T @ qdd_prev
+    P[na : 2 * na, na : 2 * na] = p.w_slack_velocity * np.eye(na)
+    P[2 * na :, 2 * na :] = p.w_slack_position * np.eye(na)
+
+    A = np.zeros((m, n))
+    lo = np.zeros(m)
+    hi = np.zeros(m)
+    two_a = 2 * p.qdd_brake
+    for k in range(1, N + 1):
+        r = slice((k - 1) * NV, k * NV)
+        rv = slice(na + (k - 1) * NV, na + k * NV)
+        A[r, :na] = dq(k)
+        A[r, 2 * na + (k - 1) * NV : 2 * na + k * NV] = -np.eye(NV)
+        drift = q + t[k] * qd
+        lo[r], hi[r] = p.q_min - drift, p.q_max - drift
+        A[rv, :na] = dqd(k)
+        A[rv, na + (k - 1) * NV : na + k * NV] = -np.eye(NV)
+        d_hi, d_lo = p.q_max - drift, drift - p.q_min
+        v_hi = np.minimum(p.qd_max, np.sign(d_hi) * np.sqrt(two_a * np.abs(d_hi)))
+        v_lo = np.maximum(-p.qd_max, -np.sign(d_lo) * np.sqrt(two_a * np.abs(d_lo)))
+        v_hi = np.maximum(v_hi, v_lo)
+        lo[rv], hi[rv] = v_lo - qd, v_hi - qd
+    for k in range(N):
+        r = slice(2 * na + k * NV, 2 * na + (k + 1) * NV)
+        A[r, k * NV : (k + 1) * NV] = M
+        if k == 0:
+            step = p.tau_rate_max * p.dt_control
+            lo[r] = np.maximum(-p.tau_max, tau_prev - step) - h
+            hi[r] = np.minimum(p.tau_max, tau_prev + step) - h
+        else:
+            lo[r], hi[r] = -p.tau_max - h, p.tau_max - h
+    for k in range(1, N):
+        r = slice(3 * na + (k - 1) * NV, 3 * na + k * NV)
+        A[r, k * NV : (k + 1) * NV] = M
+        A[r, (k - 1) * NV : k * NV] = -M
+        lo[r], hi[r] = -p.tau_rate_max * dts[k - 1], p.tau_rate_max * dts[k - 1]
+    return P, c, A, lo, hi
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_builder_matches_the_written_formulation(ctl, seed):
+    rng = np.random.default_rng(seed)
+    q, qd = random_state(ctl, rng)
+    target = pin.SE3(
+        pin.exp3(rng.uniform(-0.5, 0.5, 3)), rng.uniform([0.3, 0, 0.8], [0.7, 0.4, 1.2])
+    )
+    tau_prev = rng.uniform(-10, 10, NV)
+    qdd_prev = rng.uniform(-1, 1, NV)
+    ctl.tau_prev[:] = tau_prev
+    ctl.qdd_prev[:] = qdd_prev
+    ctl._prepare(q, qd, target.translation, target.rotation)
+    P, c, A, lo, hi = reference_qp(ctl, q, qd, tau_prev, qdd_prev)
+    qp = ctl.qp
+    np.testing.assert_allclose(qp.P_csc().toarray(), np.triu(P), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(qp.q, c, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(qp.A_csc().toarray(), A, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(qp.l, lo, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(qp.u, hi, rtol=1e-12, atol=1e-12)
+    assert np.all(qp.l <= qp.u)
+
+
+def test_sparsity_pattern_is_fixed(ctl):
+    """The CSC structure is built once: every build writes the same number of values into
+    the same pattern (the pattern OSQP was set up with)."""
+    qp = ctl.qp
+    P0, A0 = qp.P_csc(), qp.A_csc()
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q, qd = random_state(ctl, rng)
+        ctl._prepare(q, qd, rng.uniform(0.3, 0.7, 3), pin.exp3(rng.uniform(-1, 1, 3)))
+        P1, A1 = qp.P_csc(), qp.A_csc()
+        for X0, X1 in ((P0, P1), (A0, A1)):
+            assert X1.nnz == X0.nnz
+            np.testing.assert_array_equal(X1.indices, X0.indices)
+            np.testing.assert_array_equal(X1.indptr, X0.indptr)
+    assert len(qp.Px) == P0.nnz and len(qp.Ax) == A0.nnz
+
+
+def test_prediction_coefficients_are_a_double_integrator():
+    from cafe.control.qp import MpcParams
+
+    z = np.zeros(NV)
+    p = MpcParams(
+        horizon=4,
+        dt_control=0.002,
+        dt=0.02,
+        q_min=z,
+        q_max=z,
+        qd_max=z,
+        tau_max=z,
+        tau_rate_max=1.0,
+        q_home=z,
+        posture_stiffness=1.0,
+        qdd_brake=z,
+    )
+    t, alpha, beta = _triangular_coefficients(p)
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal(4)
+    q, v = 0.3, -0.2
+    dts = [0.002, 0.02, 0.02, 0.02]
+    qs, vs = [q], [v]
+    for k in range(4):  # exact integration of piecewise-constant accelerations
+        q = q + dts[k] * v + 0.5 * dts[k] ** 2 * a[k]
+        v = v + dts[k] * a[k]
+        qs.append(q)
+        vs.append(v)
+    for k in range(5):
+        assert qs[k] == pytest.approx(0.3 + t[k] * -0.2 + alpha[k] @ a, abs=1e-14)
+        assert vs[k] == pytest.approx(-0.2 + beta[k] @ a, abs=1e-14)
+
+
+def test_unconstrained_solution_follows_the_impedance(ctl):
+    """Near home with a small target offset nothing binds: the first planned acceleration
+    gives the impedance's desired TCP acceleration."""
+    q = ctl.q_home.copy()
+    ctl.reset(q)
+    ctl.terms.update(q, np.zeros(NV))
+    target = pin.SE3(ctl.terms.R_world_ee.copy(), ctl.terms.p_world_ee + [0.01, 0.0, 0.0])
+    tau = np.zeros(NV)
+    for _ in range(50):  # same state: τ ramps (rate-limited) from gravity to the plan's
+        status = ctl.compute(q, np.zeros(NV), target, tau)
+    assert status is ControlStatus.SOLVED
+    a0 = ctl.solver.x[:NV]
+    xdd = ctl.terms.J_world_ee @ a0 + ctl.terms.a_world_ee_bias
+    des = ctl.impedance.xdd_des
+    assert np.linalg.norm(xdd - des) < 0.05 * np.linalg.norm(des)
+    # τ = M q̈_0 + h
+    np.testing.assert_allclose(tau, ctl.terms.M @ a0 + ctl.terms.h, atol=1e-9)
+
+
+def test_impedance_force_is_clipped(ctl):
+    q = ctl.q_home.copy()
+    ctl.terms.update(q, np.zeros(NV))
+    imp = ctl.impedance
+    far = ctl.terms.p_world_ee + [0.0, 0.0, -0.5]  # 400 N/m x 0.5 m = 200 N unclipped
+    imp.update(ctl.terms, far, pin.exp3(np.array([1.0, 0, 0])) @ ctl.terms.R_world_ee)
+    assert np.linalg.norm(imp.F[:3]) == pytest.approx(200.0, rel=1e-6)
+    assert np.linalg.norm(imp.F_clipped[:3]) == pytest.approx(imp.force_max, rel=1e-9)
+    assert np.linalg.norm(imp.F_clipped[3:]) == pytest.approx(imp.torque_max, rel=1e-9)
+    # critical damping: D symmetric positive definite
+    np.testing.assert_allclose(imp.D, imp.D.T, atol=1e-9)
+    assert np.all(np.linalg.eigvalsh(imp.D) > 0)
+
+
+def test_reset_starts_from_gravity_and_compute_lazily_resets(cfg, model_left):
+    c = ArmController(model_left, control_cfg(cfg), "left")
+    q = c.q_home.copy()
+    tau = np.zeros(NV)
+    c.compute(q, np.zeros(NV), c._home_target(), tau)
+    g = c.terms.gravity(q)
+    # first tick: within one torque-rate step of gravity
+    assert np.all(np.abs(tau - g) <= c.tau_rate_max * c.dt + 1e-9)
+    c.reset(q)
+    np.testing.assert_allclose(c.tau_prev, np.clip(g, -c.tau_max, c.tau_max))
+    with pytest.raises(ControlSetupError):
+        c.reset(np.full(NV, np.nan))
+
+
+def test_non_finite_input_holds_the_last_torque(ctl):
+    q = ctl.q_home.copy()
+    ctl.reset(q)
+    target = ctl._home_target()
+    tau = np.zeros(NV)
+    assert ctl.compute(q, np.zeros(NV), target, tau) is ControlStatus.SOLVED
+    last = tau.copy()
+    bad = q.copy()
+    bad[3] = np.nan
+    assert ctl.compute(bad, np.zeros(NV), target, tau) is ControlStatus.FALLBACK_NAN
+    np.testing.assert_array_equal(tau, last)
+    nan_target = pin.SE3(target.rotation, np.array([np.nan, 0.0, 1.0]))
+    assert ctl.compute(q, np.zeros(NV), nan_target, tau) is ControlStatus.FALLBACK_NAN
+    assert np.isfinite(tau).all()
+    assert ctl.compute(q, np.zeros(NV), target, tau) is ControlStatus.SOLVED
+    assert ctl.counts[ControlStatus.FALLBACK_NAN] == 2 and ctl.fallbacks == 2
+
+
+def test_stats_and_setup_errors(cfg, model_left):
+    c = ArmController(model_left, control_cfg(cfg), "left")
+    s = c.stats()
+    assert {"solved", "fallback_status", "fallback_time", "fallback_nan", "fallbacks"} <= set(s)
+    with pytest.raises(ControlSetupError):
+        ArmController(model_left, cfg, "middle")
+    full = pin.buildModelFromUrdf(
+        str(__import__("cafe.robot.panda", fromlist=["x"]).panda_urdf_path())
+    )
+    with pytest.raises(ControlSetupError):
+        ArmController(full, cfg, "left")
