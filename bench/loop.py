@@ -6,7 +6,7 @@ controller JSON at 50 Hz — and subscribes to the ZeroMQ `anchors` topic to tim
 arrivals. Reported:
 
 - control tick lateness p50/p99/max [µs], missed ticks, achieved rate;
-- controller compute per tick (both arms) p50/p99 [µs], OSQP build+solve per arm p50/p99;
+- controller compute per tick (both arms) p50/p99 [µs], OSQP update+solve per arm p50/p99;
 - whole tick (state, controllers, command, physics) p50/p99 [µs];
 - pose-datagram arrival → first torque command computed from it p50/p99 [µs];
 - anchors period mean and jitter (std, p99 |error|) as seen by the subscriber [ms];
@@ -227,8 +227,8 @@ def print_table(r: dict) -> None:
     row("tick lateness", r["lateness_us"])
     row("control compute, both arms", r["compute_both_arms_us"])
     row("whole tick (incl. physics)", r["tick_us"])
-    row("OSQP build+solve, left arm", r["solve_us"]["left"])
-    row("OSQP build+solve, right arm", r["solve_us"]["right"])
+    row("OSQP update+solve, left arm", r["solve_us"]["left"])
+    row("OSQP update+solve, right arm", r["solve_us"]["right"])
     row("pose datagram -> torque command", r["pose_to_command_us"])
     a = r["anchors"]
     print(

@@ -68,6 +68,7 @@ class ArmController:
         """Control period [s]."""
         self.tau_max = np.asarray(lim.tau_max, dtype=float)
         """Torque limit [Nm]."""
+        self._neg_tau_max = -self.tau_max
         self.tau_rate_max = float(lim.tau_rate_max)
         """Torque-rate limit [Nm/s]."""
         self.q_lo = model.lowerPositionLimit.copy()
@@ -235,10 +236,16 @@ class ArmController:
 
     def _clip_and_store(self, tau: np.ndarray) -> None:
         """Clip to |τ − τ_prev| ≤ τ̇_max dt, then |τ| ≤ τ_max; remember as τ_prev."""
+        prev, lim, tmp = self.tau_prev, self.tau_max, self._tmp7
         step = self.tau_rate_max * self.dt
-        np.clip(tau, self.tau_prev - step, self.tau_prev + step, out=tau)
-        np.clip(tau, -self.tau_max, self.tau_max, out=tau)
-        self.tau_prev[:] = tau
+        # minimum/maximum with `out`: np.clip's dispatch costs several µs per call.
+        np.add(prev, step, out=tmp)
+        np.minimum(tau, tmp, out=tau)
+        np.subtract(prev, step, out=tmp)
+        np.maximum(tau, tmp, out=tau)
+        np.minimum(tau, lim, out=tau)
+        np.maximum(tau, self._neg_tau_max, out=tau)
+        prev[:] = tau
 
     def _fallback(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> None:
         """Safe law (terms and impedance already updated at this state):

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+from scipy.linalg.lapack import dsyevd
 
 from cafe.control.terms import ModelTerms
 
@@ -95,7 +96,10 @@ class ImpedanceModel:
         # D = 2ζ K^½ S^-½ K^½ with S = K^½ B K^½ (eigenvalues floored).
         S = self._tmp6
         np.multiply(self.B, self._kk, out=S)
-        w, V = np.linalg.eigh(S)
+        # LAPACK directly: numpy's eigh costs 2-3x more on a 6x6 (gufunc set-up).
+        w, V, info = dsyevd(S)
+        if info != 0:  # pragma: no cover - symmetric 6x6, LAPACK does not fail here
+            w, V = np.linalg.eigh(S)
         np.maximum(w, self.eig_floor, out=w)
         np.sqrt(w, out=w)
         np.divide(V, w, out=S)

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.linalg.lapack import dposv
 
 from cafe.control.impedance import ImpedanceModel
 from cafe.control.terms import NV, ModelTerms
@@ -305,7 +306,11 @@ class MpcQP:
         JJt = J @ J.T
         JJt.flat[::7] += p.null_damping**2
         Nn = self.N_null
-        np.dot(np.linalg.solve(JJt, J).T, J, out=Nn)
+        # J⁺ᵀ = (JJᵀ + λ²I)⁻¹ J by Cholesky (LAPACK directly: ~4x cheaper than numpy's solve).
+        _, Jpt, info = dposv(JJt, J)
+        if info != 0:  # pragma: no cover - JJᵀ + λ²I is positive definite
+            Jpt = np.linalg.solve(JJt, J)
+        np.dot(Jpt.T, J, out=Nn)
         np.subtract(self._eye, Nn, out=Nn)
         wNtN = Nn.T @ Nn
         wNtN *= p.w_posture

@@ -56,6 +56,8 @@ class QPSolver:
             self._osqp.setup(P=qp.P_csc(), q=qp.q, A=qp.A_csc(), l=qp.l, u=qp.u, **self.settings)
         except Exception as exc:  # pragma: no cover - depends on OSQP internals
             raise ControlSetupError(f"OSQP set-up failed: {exc}") from exc
+        core = getattr(self._osqp, "_solver", None)
+        self._core = core if hasattr(core, "update_data_mat") else None
         self.x = np.zeros(qp.n)
         """Primal solution of the last solve."""
         self.y = np.zeros(qp.m)
@@ -67,15 +69,26 @@ class QPSolver:
         """OSQP's own solve time of the last solve [s]."""
 
     def solve(self) -> int:
-        qp = self.qp
-        self._osqp.update(q=qp.q, l=qp.l, u=qp.u, Px=qp.Px, Ax=qp.Ax)
-        res = self._osqp.solve(raise_error=False)
-        info = res.info
+        """Push the builder's values, solve warm-started, copy the solution; OSQP status."""
+        qp, core = self.qp, self._core
+        if core is None:  # pragma: no cover - only with an OSQP without the pybind object
+            self._osqp.update(q=qp.q, l=qp.l, u=qp.u, Px=qp.Px, Ax=qp.Ax)
+            res = self._osqp.solve(raise_error=False)
+            info, x, y = res.info, res.x, res.y
+        else:
+            # The pybind11 solver object directly: `OSQP.update/solve` add ~25 µs per tick
+            # (bound clamping copies, a SimpleNamespace of every info field, derivative
+            # caches). Our bounds are finite, so nothing needs clamping.
+            core.update_data_vec(q=qp.q, l=qp.l, u=qp.u)
+            core.update_data_mat(P_x=qp.Px, P_i=None, A_x=qp.Ax, A_i=None)
+            core.solve()
+            info, sol = core.info, core.solution
+            x, y = sol.x, sol.y
         self.status = int(info.status_val)
         self.iterations = int(info.iter)
         self.solve_time_s = float(info.solve_time)
-        self.x[:] = res.x
-        self.y[:] = res.y
+        self.x[:] = x
+        self.y[:] = y
         return self.status
 
     def warm_start(self, x: np.ndarray | None = None, y: np.ndarray | None = None) -> None:

@@ -35,7 +35,7 @@ class LoopStats:
     solve_us: dict[str, RollingStats] = field(
         default_factory=lambda: {side: RollingStats(5000) for side in ARMS}
     )
-    """OSQP build + solve per arm per tick [µs]."""
+    """OSQP update (values, refactorisation) + solve per arm per tick [µs]."""
     rate: RateMeter = field(default_factory=lambda: RateMeter(1000))
     ticks: int = 0
     missed_ticks: int = 0
