@@ -249,7 +249,14 @@ class Service:
         s = self.stats
         c = self.counters
         m = self.loop_summary()
-        modes = " ".join(f"{side[0].upper()}={self.retargeters[side].mode.value}" for side in ARMS)
+        state = self.hal.read_state()
+        arms = []
+        for side in ARMS:
+            # Distance TCP → target [mm]: shows at a glance that the arms follow.
+            p_ee = self.kin[side].T_world_ee(state.arms[side].q).translation
+            err = np.linalg.norm(p_ee - self.retargeters[side].target.translation) * 1e3
+            arms.append(f"{side[0].upper()}={self.retargeters[side].mode.value}({err:.0f}mm)")
+        modes = " ".join(arms)
         return (
             f"[cafe] t={self.clock() - self.started_at:6.1f}s rate={m['rate_hz']:6.1f}Hz "
             f"late_p99={m['lateness_p99_us']:5.0f}us "
