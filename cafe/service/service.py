@@ -128,8 +128,13 @@ class Service:
         self.started_at = self.clock()
         if self.viewer:
             open_viewer = getattr(self.hal, "open_viewer", None)
-            if open_viewer is not None:
-                open_viewer()
+            if open_viewer is None or not open_viewer():
+                print(
+                    "cafe: --viewer: no display (DISPLAY/WAYLAND_DISPLAY unset) or the MuJoCo "
+                    "viewer could not start; running headless",
+                    file=sys.stderr,
+                    flush=True,
+                )
         # Everything allocated so far lives for the whole run: keep it out of the GC's way.
         gc.collect()
         gc.freeze()
