@@ -21,7 +21,15 @@ from cafe.io.pose import PoseDecoder
 from cafe.io.samples import Ignored, Pending, PoseSample
 from cafe.retarget.validate import MAX_HAND_DISTANCE
 
-FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# derandomize: the same examples on every run and machine (a CI failure reproduces locally);
+# the example database is off so that local runs do not drift from CI's.
+FUZZ = settings(
+    max_examples=300,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 MAPPER = ControllerMapper(ControllerMappingConfig())
 
 _body = random_body(np.random.default_rng(11))
@@ -231,7 +239,7 @@ def test_json_numbers(p, q, t, seq):
     decode_ctrl(json.dumps(ctl).encode())
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=30, deadline=None, derandomize=True, database=None)
 @given(depth=st.integers(1, 200_000), opener=st.sampled_from([b"[", b'{"a":']))
 def test_deep_nesting(depth, opener):
     closer = b"]" if opener == b"[" else b"}"
@@ -259,6 +267,11 @@ def test_intakes_never_raise(data, port):
 @given(obj=json_values | st.floats(allow_nan=True) | st.lists(st.floats(allow_nan=True)))
 def test_pub_never_emits_non_finite(obj):
     data = encode_pub("t", {"x": obj})
-    assert b"NaN" not in data and b"Infinity" not in data
+    topic, payload = data.split(b" ", 1)
+
+    def refuse(name):  # json calls this for the bare NaN / Infinity / -Infinity tokens only
+        raise AssertionError(f"non-finite token {name} on the wire")
+
+    json.loads(payload, parse_constant=refuse)  # (a key or string "NaN" is fine)
     topic, back = decode_pub(data)
     assert topic == "t" and isinstance(back, dict)
