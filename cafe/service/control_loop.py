@@ -2,8 +2,11 @@
 
 Timing model. Tick k is due at `t0 + k·T`. The task sleeps on the event loop until
 `spin_window` before the deadline (libuv timers have millisecond resolution), then yields
-with `asyncio.sleep(0)` until the deadline — the event loop keeps serving datagrams and
-the publisher while it waits, so the spin never starves the other tasks. A tick that
+with `asyncio.sleep(0)` until `hard_spin` (200 µs) before it — the event loop keeps
+serving datagrams and the publisher while it waits, so the spin never starves the other
+tasks — and busy-waits the last 200 µs, so that no callback starting just before the
+deadline can delay the tick (lateness p99 276 → 54 µs in bench/loop.py; a datagram that
+arrives in those 200 µs is handled right after the tick). A tick that
 starts more than one period late is not run: its deadline is counted in `missed_ticks`
 and the schedule jumps forward, so the loop never drifts and never silently absorbs a
 stall (the simulation then lags the wall clock by the missed periods).
@@ -66,6 +69,7 @@ class ControlTask:
         stats: LoopStats,
         *,
         spin_window: float = 0.0015,
+        hard_spin: float = 0.0002,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self._tick = tick
@@ -73,6 +77,7 @@ class ControlTask:
         self.period = 1.0 / rate_hz
         self.stats = stats
         self.spin_window = spin_window
+        self.hard_spin = hard_spin
         self._clock = clock
         self._running = False
         self.ticked = asyncio.Event()
@@ -94,9 +99,14 @@ class ControlTask:
             remaining = deadline - clock()
             if remaining > self.spin_window:
                 await asyncio.sleep(remaining - self.spin_window)
-            # Bounded spin: at most spin_window, yielding to the event loop each turn.
-            while clock() < deadline:
+            # Bounded spin: at most spin_window, yielding to the event loop each turn, except
+            # for the last `hard_spin` before the deadline: a callback that starts there
+            # (a datagram, a publish) would make the tick late by its whole duration.
+            yield_until = deadline - self.hard_spin
+            while clock() < yield_until:
                 await asyncio.sleep(0)
+            while clock() < deadline:
+                pass
             if not self._running:
                 break
             start = clock()

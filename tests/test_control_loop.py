@@ -1,0 +1,72 @@
+"""The 500 Hz control task: deadlines, missed-tick accounting, no starvation.
+
+Only lower bounds that hold on any machine are asserted (a stall of at least X ms must be
+counted as at least N missed ticks); nothing depends on how fast the machine is.
+"""
+
+import asyncio
+import time
+
+from cafe.service.control_loop import ControlTask, LoopStats
+
+
+async def run_for(task: ControlTask, ticks: int) -> None:
+    runner = asyncio.ensure_future(task.run())
+    while task.stats.ticks < ticks:
+        await asyncio.sleep(0.001)
+    task.stop()
+    await runner
+
+
+async def test_a_stall_is_counted_as_missed_ticks_and_the_schedule_does_not_drift():
+    stats = LoopStats()
+    starts = []
+
+    def tick():
+        starts.append(time.perf_counter())
+        if len(starts) == 10:
+            time.sleep(0.0105)  # blocks the loop for more than 5 periods of 2 ms
+
+    task = ControlTask(tick, 500.0, stats)
+    await run_for(task, 30)
+    assert stats.missed_ticks >= 4  # ≥ 10.5 ms stall at 2 ms: at least 4 deadlines passed
+    # Absolute deadlines, nothing absorbed: every deadline k = 0 .. K-1 was either run or
+    # counted as missed, the last tick ran at or after deadline K-1 and less than a period
+    # after it, the first less than a period after t0. So K-1 is the elapsed time in
+    # periods, within one (an uncounted 10 ms stall would be 5 off).
+    last_deadline = stats.ticks + stats.missed_ticks - 1
+    elapsed = (starts[-1] - starts[0]) / task.period
+    assert abs(last_deadline - elapsed) < 1.5, (last_deadline, elapsed)  # (+ OS noise)
+    assert stats.lateness_us.total == stats.ticks
+
+
+async def test_other_tasks_run_while_the_control_task_waits():
+    stats = LoopStats()
+    served = {"n": 0}
+
+    async def other():
+        while True:
+            served["n"] += 1
+            await asyncio.sleep(0)
+
+    task = ControlTask(lambda: None, 500.0, stats)
+    bystander = asyncio.ensure_future(other())
+    await run_for(task, 50)
+    bystander.cancel()
+    # The spin yields: the other task ran many times per control period.
+    assert served["n"] > 50
+
+
+async def test_coroutine_ticks_and_the_ticked_event():
+    stats = LoopStats()
+    seen = []
+
+    async def tick():
+        seen.append(stats.ticks)
+        await asyncio.sleep(0)
+
+    task = ControlTask(tick, 500.0, stats)
+    waiter = asyncio.ensure_future(task.ticked.wait())
+    await run_for(task, 5)
+    assert waiter.done()
+    assert seen[:5] == [0, 1, 2, 3, 4]
