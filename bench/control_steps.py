@@ -18,13 +18,18 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from test_control_sim import LockStep, angle_deg, control_cfg, gripper_table_force  # noqa: E402
+from control_sim_helpers import (  # noqa: E402
+    LockStep,
+    control_cfg,
+    push_into_table,
+    rotation_step,
+    translation_step,
+)
 
 from cafe import ARMS  # noqa: E402
 from cafe.config import load_config  # noqa: E402
@@ -38,51 +43,25 @@ def settle_time(times: np.ndarray, err: np.ndarray, tol: float) -> float:
     return 0.0 if out.size == 0 else float(times[min(out[-1] + 1, times.size - 1)])
 
 
-def translation_step(sim: LockStep, side: str, step: np.ndarray) -> dict:
+def step_metrics(sim: LockStep, side: str, step: np.ndarray) -> dict:
     """A target step of `step` [m] from home: overshoot and settling."""
-    home = sim.home[side]
-    target = pin.SE3(home.rotation, home.translation + step)
-    sim.target[side] = target
-    u = step / np.linalg.norm(step)
-    prog, err, ts = [], [], []
-
-    def rec(state, applied, statuses):
-        p = sim.tcp(side).translation
-        prog.append(float((p - home.translation) @ u))
-        err.append(float(np.linalg.norm(p - target.translation)))
-        ts.append(state.t)
-
-    sim.run(2.0, rec)
-    ts_a, err_a = np.asarray(ts), np.asarray(err)
+    tr = translation_step(sim, side, step)
     size = float(np.linalg.norm(step))
     return {
-        "overshoot_pct": max(0.0, (max(prog) - size) / size * 100),
-        "settle_5mm_s": settle_time(ts_a, err_a, 0.005),
-        "error_after_1_5s_mm": float(err_a[ts_a >= 1.5].max() * 1e3),
+        "overshoot_pct": max(0.0, (tr.progress.max() - size) / size * 100),
+        "settle_5mm_s": settle_time(tr.times, tr.errors, 0.005),
+        "error_after_1_5s_mm": float(tr.errors[tr.times >= 1.5].max() * 1e3),
         "fallbacks": sim.ctl[side].fallbacks,
     }
 
 
-def rotation_step(sim: LockStep, side: str, axis: np.ndarray) -> dict:
+def turn_metrics(sim: LockStep, side: str, axis: np.ndarray) -> dict:
     """A 30° target rotation about the world `axis`: settling, TCP displacement."""
-    home = sim.home[side]
-    R = pin.exp3(np.radians(30.0) * axis)
-    target = pin.SE3(R @ home.rotation, home.translation)
-    sim.target[side] = target
-    ang, dev, ts = [], [], []
-
-    def rec(state, applied, statuses):
-        T = sim.tcp(side)
-        ang.append(angle_deg(T.rotation, target.rotation))
-        dev.append(float(np.linalg.norm(T.translation - target.translation)))
-        ts.append(state.t)
-
-    sim.run(2.0, rec)
-    ts_a, ang_a = np.asarray(ts), np.asarray(ang)
+    tr = rotation_step(sim, side, axis, angle=30.0)
     return {
-        "settle_2deg_s": settle_time(ts_a, ang_a, 2.0),
-        "angle_after_1_5s_deg": float(ang_a[ts_a >= 1.5].max()),
-        "max_tcp_displacement_mm": float(max(dev) * 1e3),
+        "settle_2deg_s": settle_time(tr.times, tr.angles, 2.0),
+        "angle_after_1_5s_deg": float(tr.angles[tr.times >= 1.5].max()),
+        "max_tcp_displacement_mm": float(tr.displacement.max() * 1e3),
         "fallbacks": sim.ctl[side].fallbacks,
     }
 
@@ -102,21 +81,14 @@ def main() -> int:
         ("step_right_-y", "right", [0.0, -0.10, 0.0]),
         ("step_left_-z", "left", [0.0, 0.0, -0.10]),
     ):
-        results[name] = translation_step(LockStep(robot, models, cfg), side, np.asarray(step))
+        results[name] = step_metrics(LockStep(robot, models, cfg), side, np.asarray(step))
     for name, side, axis in (
         ("turn_left_30deg_x", "left", [1.0, 0.0, 0.0]),
         ("turn_right_30deg_z", "right", [0.0, 0.0, 1.0]),
     ):
-        results[name] = rotation_step(LockStep(robot, models, cfg), side, np.asarray(axis))
+        results[name] = turn_metrics(LockStep(robot, models, cfg), side, np.asarray(axis))
 
-    table = cfg.robot.sim.table
-    top = table.center[2] + table.size[2] / 2
-    sim = LockStep(robot, models, cfg)
-    home = sim.home["left"]
-    p = np.array([home.translation[0], home.translation[1], top - 0.10])
-    sim.target["left"] = pin.SE3(home.rotation, p)
-    forces = []
-    sim.run(2.5, lambda *_: forces.append(gripper_table_force(robot, "left")))
+    forces = push_into_table(LockStep(robot, models, cfg), "left", depth=0.10)
     steady = np.linalg.norm(np.asarray(forces)[-250:], axis=1)
     results["push_table_left"] = {
         "steady_force_mean_n": float(steady.mean()),

@@ -6,22 +6,23 @@ that a slow or loaded machine cannot change the result (except in the test that 
 fallback on purpose).
 """
 
-import mujoco
 import numpy as np
 import pinocchio as pin
 import pytest
+from control_sim_helpers import (
+    LockStep,
+    angle_deg,
+    control_cfg,
+    push_into_table,
+    rotation_step,
+    table_top,
+    translation_step,
+)
 
 from cafe import ARMS
-from cafe.control import ArmController, ControlStatus
-from cafe.robot.hal import RobotCommand
+from cafe.control import ControlStatus
 from cafe.robot.mujoco_backend import MujocoRobot
 from cafe.robot.panda import load_arm_model
-
-
-def control_cfg(cfg, **control):
-    return cfg.model_copy(
-        update={"control": cfg.control.model_copy(update={"time_limit": 0.1, **control})}
-    )
 
 
 @pytest.fixture(scope="module")
@@ -36,50 +37,6 @@ def robot(cfg):
     r.stop()
 
 
-class LockStep:
-    """The simulated robot plus one `ArmController` per arm, advanced tick by tick."""
-
-    def __init__(self, robot: MujocoRobot, models, cfg):
-        self.robot = robot
-        self.cfg = cfg
-        self.dt = 1.0 / cfg.control.rate_hz
-        robot.start()  # home pose, t = 0
-        self.ctl = {s: ArmController(models[s], cfg, s) for s in ARMS}
-        state = robot.read_state()
-        self.home = {}
-        for s in ARMS:
-            self.ctl[s].reset(state.arms[s].q)
-            self.home[s] = self.tcp(s)
-        self.target = dict(self.home)
-        self.cmd = RobotCommand()
-        self.prev_applied = {s: None for s in ARMS}
-
-    def tcp(self, side: str) -> pin.SE3:
-        """Measured TCP pose in the world frame, from MuJoCo's own site."""
-        d, site = self.robot.data, self.robot.ids.arms[side].tcp_site
-        return pin.SE3(d.site_xmat[site].reshape(3, 3).copy(), d.site_xpos[site].copy())
-
-    def tick(self):
-        state = self.robot.read_state()
-        statuses = {}
-        for s in ARMS:
-            arm = state.arms[s]
-            statuses[s] = self.ctl[s].compute(arm.q, arm.qd, self.target[s], self.cmd.arms[s].tau)
-        applied = self.robot.write_command(self.cmd)
-        self.robot.advance(self.dt)
-        return state, applied, statuses
-
-    def run(self, seconds: float, each=None):
-        for _ in range(round(seconds / self.dt)):
-            state, applied, statuses = self.tick()
-            if each is not None:
-                each(state, applied, statuses)
-
-
-def angle_deg(R_a, R_b) -> float:
-    return float(np.degrees(np.linalg.norm(pin.log3(R_a @ R_b.T))))
-
-
 # ---------------------------------------------------------------------- step responses
 @pytest.mark.parametrize(
     ("side", "step"),
@@ -91,21 +48,8 @@ def angle_deg(R_a, R_b) -> float:
 )
 def test_translation_step_settles_without_overshoot(robot, models, cfg, side, step):
     sim = LockStep(robot, models, control_cfg(cfg))
-    step = np.asarray(step)
-    home = sim.home[side]
-    target = pin.SE3(home.rotation, home.translation + step)
-    sim.target[side] = target
-    u = step / np.linalg.norm(step)
-    progress, errors, times = [], [], []
-
-    def record(state, applied, statuses):
-        p = sim.tcp(side).translation
-        progress.append(float((p - home.translation) @ u))
-        errors.append(float(np.linalg.norm(p - target.translation)))
-        times.append(state.t)
-
-    sim.run(2.0, record)
-    times, errors = np.asarray(times), np.asarray(errors)
+    trace = translation_step(sim, side, step)
+    times, progress, errors = trace.times, trace.progress, trace.errors
     overshoot = (max(progress) - 0.10) / 0.10
     assert overshoot < 0.20, f"overshoot {overshoot:.1%}"
     settled = errors[times >= 1.5]
@@ -122,20 +66,8 @@ def test_translation_step_settles_without_overshoot(robot, models, cfg, side, st
 )
 def test_orientation_step_settles_within_2_degrees(robot, models, cfg, side, axis):
     sim = LockStep(robot, models, control_cfg(cfg))
-    home = sim.home[side]
-    R = pin.exp3(np.radians(30.0) * np.asarray(axis))
-    target = pin.SE3(R @ home.rotation, home.translation)
-    sim.target[side] = target
-    angles, times, pos_dev = [], [], []
-
-    def record(state, applied, statuses):
-        T = sim.tcp(side)
-        angles.append(angle_deg(T.rotation, target.rotation))
-        pos_dev.append(float(np.linalg.norm(T.translation - target.translation)))
-        times.append(state.t)
-
-    sim.run(2.0, record)
-    times, angles = np.asarray(times), np.asarray(angles)
+    trace = rotation_step(sim, side, axis, angle=30.0)
+    times, angles, pos_dev = trace.times, trace.angles, trace.displacement
     assert angles[0] == pytest.approx(30.0, abs=0.5)
     assert angles[times >= 1.5].max() <= 2.0
     assert max(pos_dev) < 0.02  # the TCP stays put (decoupled impedance inertia)
@@ -191,43 +123,18 @@ def test_unreachable_target_respects_every_limit_every_tick(robot, models, cfg, 
 
 
 # ------------------------------------------------------------------------- contact
-def gripper_table_force(robot: MujocoRobot, side: str) -> np.ndarray:
-    """Total contact force of the table on the gripper (hand + fingers), world frame [N]."""
-    m, d = robot.model, robot.data
-    table = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "table")
-    a = robot.ids.arms[side]
-    grip = {a.hand_body, *a.finger_bodies.tolist()}
-    f6 = np.zeros(6)
-    total = np.zeros(3)
-    for i in range(d.ncon):
-        con = d.contact[i]
-        b1, b2 = m.geom_bodyid[con.geom1], m.geom_bodyid[con.geom2]
-        if {b1, b2} & grip and table in (b1, b2):
-            mujoco.mj_contactForce(m, d, i, f6)
-            f_world = con.frame.reshape(3, 3).T @ f6[:3]  # force on geom2, world frame
-            total += f_world if b2 in grip else -f_world
-    return total
-
-
 def test_pushing_into_the_table_gives_a_bounded_force(robot, models, cfg):
     c = control_cfg(cfg)
-    table = c.robot.sim.table
-    top = table.center[2] + table.size[2] / 2
     side = "left"
     sim = LockStep(robot, models, c)
-    home = sim.home[side]
-    p = np.array([home.translation[0], home.translation[1], top - 0.10])
-    sim.target[side] = pin.SE3(home.rotation, p)
-    forces = []
-    sim.run(2.5, lambda *_: forces.append(gripper_table_force(robot, side)))
-    F = np.asarray(forces)
+    F = push_into_table(sim, side, depth=0.10)
     steady = F[-250:]  # the last 0.5 s
     f_max = c.control.contact_force_max
     norms = np.linalg.norm(steady, axis=1)
     assert norms.mean() > 0.5 * f_max, "no steady contact with the table"
     assert norms.max() <= 1.1 * f_max, f"steady contact force up to {norms.max():.1f} N"
     assert np.all(steady[:, 2] > 0)  # the table pushes up on the gripper
-    assert sim.tcp(side).translation[2] > top  # resting on it, not through it
+    assert sim.tcp(side).translation[2] > table_top(c)  # resting on it, not through it
 
 
 # ------------------------------------------------------------------------- fallbacks
