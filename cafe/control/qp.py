@@ -262,6 +262,14 @@ class MpcQP:
         """A with the fixed pattern and the current values."""
         return self._csc(self.Ax, self._A_rows, self._A_cols, (self.m, self.n))
 
+    def _braking_speed(self, distance: np.ndarray, out: np.ndarray) -> None:
+        """out = sign(d) √(2 q̈_brake |d|) [rad/s] for the signed distances d [rad] to a
+        position bound: the fastest approach that can still stop at it."""
+        np.abs(distance, out=out)
+        out *= self._two_brake
+        np.sqrt(out, out=out)
+        np.copysign(out, distance, out=out)
+
     def build(
         self,
         terms: ModelTerms,
@@ -340,15 +348,9 @@ class MpcQP:
         # which `qdd_brake` still stops in time, |q̇| ≤ √(2 q̈_brake d) (d = the distance
         # left at the drifting position; negative beyond it: move back).
         v_hi, v_lo = self._hi_vel, self._lo_vel
-        np.abs(self._hi_pos, out=v_hi)
-        v_hi *= self._two_brake
-        np.sqrt(v_hi, out=v_hi)
-        np.copysign(v_hi, self._hi_pos, out=v_hi)
+        self._braking_speed(self._hi_pos, v_hi)
         np.minimum(v_hi, p.qd_max, out=v_hi)
-        np.abs(self._lo_pos, out=v_lo)
-        v_lo *= self._two_brake
-        np.sqrt(v_lo, out=v_lo)
-        np.copysign(v_lo, self._lo_pos, out=v_lo)
+        self._braking_speed(self._lo_pos, v_lo)
         np.maximum(v_lo, -p.qd_max, out=v_lo)
         np.maximum(v_hi, v_lo, out=v_hi)
         v_hi -= qd
