@@ -49,11 +49,13 @@ async def test_other_tasks_run_while_the_control_task_waits():
             served["n"] += 1
             await asyncio.sleep(0)
 
-    task = ControlTask(lambda: None, 500.0, stats)
+    # spin_window = the whole period: the task never sleeps, so the bystander runs only
+    # if the spin itself yields to the event loop.
+    task = ControlTask(lambda: None, 500.0, stats, spin_window=1.0 / 500.0)
     bystander = asyncio.ensure_future(other())
     await run_for(task, 50)
     bystander.cancel()
-    # The spin yields: the other task ran many times per control period.
+    # The spin yields: the other task ran, many times.
     assert served["n"] > 50
 
 
