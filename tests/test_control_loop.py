@@ -49,11 +49,17 @@ async def test_other_tasks_run_while_the_control_task_waits():
             served["n"] += 1
             await asyncio.sleep(0)
 
+    def tick():
+        if stats.ticks + 1 >= 50:  # stops itself: ends even if the spin never yields
+            task.stop()
+
     # spin_window = the whole period: the task never sleeps, so the bystander runs only
     # if the spin itself yields to the event loop.
-    task = ControlTask(lambda: None, 500.0, stats, spin_window=1.0 / 500.0)
+    task = ControlTask(tick, 500.0, stats, spin_window=1.0 / 500.0)
     bystander = asyncio.ensure_future(other())
-    await run_for(task, 50)
+    await asyncio.sleep(0)  # let the bystander start
+    served["n"] = 0
+    await task.run()
     bystander.cancel()
     # The spin yields: the other task ran, many times.
     assert served["n"] > 50
