@@ -6,13 +6,57 @@ allocates as little as possible.
 
 from __future__ import annotations
 
+import ctypes
+
 import numpy as np
 import pinocchio as pin
 
+from cafe.control import qp_kernel, terms_kernel
 from cafe.robot.panda import TCP_FRAME
 
 NV = 7
 """Joints per arm."""
+
+
+def _address(a: np.ndarray) -> int:
+    return int(a.__array_interface__["data"][0])
+
+
+def vector_view(vec, width: int, parts: tuple[str, ...]) -> np.ndarray | None:
+    """A read-only (len(vec) x width) numpy view onto the contiguous elements of a
+    pinocchio std::vector of SE3 (`parts` rotation, translation: 12 doubles, R column-major)
+    or Motion (linear, angular: 6), or None where the memory is not laid out so (another
+    pinocchio build). The elements' own numpy views (`vec[j].rotation`, ...) already point
+    into `Data`, which never reallocates them after `createData`; this checks each element's
+    address and values once, so that one array replaces a Python-level copy per element per
+    tick. The caller keeps the `Data` alive as long as the view."""
+    n = len(vec)
+    base = _address(getattr(vec[0], parts[0]))
+    offset = 0
+    for j in range(n):
+        offset = 0
+        for name in parts:
+            part = getattr(vec[j], name)
+            if _address(part) != base + 8 * (j * width + offset):
+                return None
+            offset += part.size
+    if offset != width:
+        return None
+    buf = (ctypes.c_double * (n * width)).from_address(base)
+    view = np.frombuffer(buf, dtype=np.float64).reshape(n, width)
+    view.flags.writeable = False
+    for j in range(n):
+        offset = 0
+        for name in parts:
+            part = np.asarray(getattr(vec[j], name))
+            if not np.array_equal(view[j, offset : offset + part.size], part.ravel(order="F")):
+                return None
+            offset += part.size
+    return view
+
+
+SE3_PARTS = ("rotation", "translation")
+MOTION_PARTS = ("linear", "angular")
 
 
 class ModelTerms:
@@ -31,29 +75,58 @@ class ModelTerms:
 
             raise ControlSetupError(f"frame '{frame}' not found in the arm model")
         self.frame_id = model.getFrameId(frame)
-        self.M = np.zeros((NV, NV))
+        k = terms_kernel
+        self._out = np.zeros(k.SIZE)
+        """All public arrays below, packed (views at `terms_kernel`'s offsets)."""
+        self.M = self._out[k.M_AT : k.M_AT + NV * NV].reshape(NV, NV)
         """Joint-space inertia M(q) [kg m², kg m], symmetric."""
-        self.M_inv = np.zeros((NV, NV))
+        self.M_inv = self._out[k.MINV_AT : k.MINV_AT + NV * NV].reshape(NV, NV)
         """Its inverse."""
-        self.h = np.zeros(NV)
+        self.h = self._out[k.H_AT : k.H_AT + NV]
         """Non-linear effects h(q, q̇) = C(q, q̇) q̇ + g(q) [Nm]."""
-        self.g = np.zeros(NV)
+        self.g = self._out[k.G_AT : k.G_AT + NV]
         """Gravity torque g(q) [Nm] (a Franka compensates it itself: its command is τ − g)."""
-        self.J_world_ee = np.zeros((6, NV))
+        self.J_world_ee = self._out[k.J_AT : k.J_AT + 6 * NV].reshape(6, NV)
         """TCP Jacobian, LOCAL_WORLD_ALIGNED, rows [v; ω] [m/rad, 1]."""
-        self.a_world_ee_bias = np.zeros(6)
+        self.a_world_ee_bias = self._out[k.BIAS_AT : k.BIAS_AT + 6]
         """J̇ q̇: classical TCP acceleration at q̈ = 0, [m/s², rad/s²] world axes."""
-        self.p_world_ee = np.zeros(3)
+        self.p_world_ee = self._out[k.P_AT : k.P_AT + 3]
         """TCP position in the world frame [m]."""
-        self.R_world_ee = np.eye(3)
+        self.R_world_ee = self._out[k.R_AT : k.R_AT + 9].reshape(3, 3)
+        self.R_world_ee[:] = np.eye(3)
         """TCP orientation in the world frame."""
-        self.v_world_ee = np.zeros(6)
+        self.v_world_ee = self._out[k.V_AT : k.V_AT + 6]
         """TCP twist J q̇ [m/s, rad/s] world axes."""
         self._zero = np.zeros(NV)
         self._lower = np.tril(np.ones((NV, NV), dtype=bool), -1)
+        d = self.data
+        f = model.frames[self.frame_id]
+        self._parent = int(f.parentJoint)
+        self._frame = np.concatenate(
+            [f.placement.rotation.ravel(order="F"), f.placement.translation]
+        )
+        """The TCP frame in its parent joint: R (column-major), p."""
+        self.oMi = vector_view(d.oMi, 12, SE3_PARTS)
+        """Joint placements (njoints x 12: R column-major, t), a view onto `data.oMi`."""
+        self._views = (d.M, d.J, d.nle, d.g, self.oMi, vector_view(d.v, 6, MOTION_PARTS))
+        self._views += (vector_view(d.a, 6, MOTION_PARTS),)
+        self.compiled = qp_kernel.AVAILABLE and all(x is not None for x in self._views)
+        """`update` runs `terms_kernel.terms_values` on pinocchio's memory (else the numpy
+        reference `_update_numpy`)."""
 
     def update(self, q: np.ndarray, qd: np.ndarray) -> None:
         """Recompute every term at (q [rad], q̇ [rad/s])."""
+        if self.compiled:
+            pin.computeAllTerms(self.model, self.data, q, qd)
+            dM, dJ, nle, g, oMi, v, a = self._views
+            if terms_kernel.terms_values(
+                dM, dJ, nle, g, oMi, v, a, self._frame, self._parent, qd, self._out
+            ):
+                return
+        self._update_numpy(q, qd)
+
+    def _update_numpy(self, q: np.ndarray, qd: np.ndarray) -> None:
+        """`update` with pinocchio calls and numpy copies (the reference of the kernel)."""
         m, d, fid = self.model, self.data, self.frame_id
         pin.computeAllTerms(m, d, q, qd)  # M, nle, joint Jacobians, placements, velocities
         M = self.M
