@@ -33,7 +33,7 @@ the YAML; nothing here allocates per tick beyond numpy temporaries of a few doze
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
@@ -41,7 +41,7 @@ import pinocchio as pin
 from cafe.config.models import CafeConfig
 from cafe.control import collision_kernel, qp_kernel
 from cafe.control.errors import ControlSetupError
-from cafe.control.terms import NV
+from cafe.control.terms import NV, SE3_PARTS, vector_view
 
 _EPS = 1e-12
 
@@ -80,9 +80,15 @@ class ArmCapsules:
         self._H = np.zeros((len(self._joints), 4, 4))
         self._R = self._H[:, :3, :3]
         self._o = self._H[:, :3, 3]
-        self.ends = np.zeros((m, 3))
-        self.ends_vel = np.zeros((m, 3))
-        self.ends_jac = np.zeros((m, 3, NV))
+        self._out = np.zeros(m * (6 + 3 * NV))
+        """`ends`, `ends_vel`, `ends_jac`, packed (`collision_kernel.capsule_ends_views`)."""
+        self.ends = self._out[: 3 * m].reshape(m, 3)
+        self.ends_vel = self._out[3 * m : 6 * m].reshape(m, 3)
+        self.ends_jac = self._out[6 * m :].reshape(m, 3, NV)
+        self._parent_local = np.concatenate([self._parent[:, None], self._local], axis=1)
+        """Per endpoint: parent joint, position in its frame [m]."""
+        self._bound: pin.Data | None = None
+        self._views: tuple[np.ndarray, np.ndarray] | None = None
         gen = np.zeros((3, 3, 3))  # [p]ₓ = Σ_k p_k gen[k]
         gen[0, 1, 2], gen[0, 2, 1] = -1.0, 1.0
         gen[1, 0, 2], gen[1, 2, 0] = 1.0, -1.0
@@ -104,6 +110,15 @@ class ArmCapsules:
     def update(self, data: pin.Data, qd: np.ndarray) -> None:
         """Endpoints, velocities and Jacobians from `data` (after `computeAllTerms` at the
         state (q, q̇ [rad/s]))."""
+        if self.compiled:
+            if data is not self._bound:  # pinocchio's memory of this Data, once
+                oMi = vector_view(data.oMi, 12, SE3_PARTS)
+                self._views = None if oMi is None else (oMi, data.J)
+                self._bound = data
+            if self._views is not None:
+                oMi, Jw = self._views
+                collision_kernel.capsule_ends_views(oMi, Jw, qd, self._parent_local, self._out)
+                return
         H, oMi = self._H, data.oMi
         for i, j in enumerate(self._joints):
             H[i] = oMi[j].homogeneous  # one copy per joint instead of two
@@ -149,6 +164,16 @@ class Obstacles:
     radius: np.ndarray
     is_static: np.ndarray | None = None
     """Which obstacles are static shapes (None: all of them)."""
+    packed: np.ndarray = field(init=False, repr=False)
+    """(4 x m x 3): a, b, va, vb, which are views onto it (write them in place)."""
+
+    def __post_init__(self) -> None:
+        m = np.asarray(self.radius).size
+        self.packed = np.empty((4, m, 3))
+        for i, x in enumerate((self.a, self.b, self.va, self.vb)):
+            self.packed[i] = np.asarray(x, dtype=float).reshape(m, 3)
+        self.a, self.b, self.va, self.vb = self.packed
+        self.radius = np.ascontiguousarray(self.radius, dtype=float)
 
     @staticmethod
     def static(cfg: CafeConfig) -> Obstacles:
@@ -236,9 +261,11 @@ class DistanceRows:
         """A lower bound of this tick's smallest distance, from the last computed one."""
         self._last_obstacles: Obstacles | None = None
         k = self.slots
-        self.jac = np.zeros((k, NV))
-        self.rate = np.zeros(k)
-        self.gap = np.zeros(k)
+        self._rows = np.zeros(k * (NV + 2))
+        """`jac`, `rate`, `gap`, packed (`collision_kernel.distance_rows`)."""
+        self.jac = self._rows[: k * NV].reshape(k, NV)
+        self.rate = self._rows[k * NV : k * (NV + 1)]
+        self.gap = self._rows[k * (NV + 1) :]
         self.two_brake = np.zeros(k)
         self.two_brake[: self.pairs] = 2.0 * col.brake_acceleration
         self.two_brake[-1] = 2.0 * imp.brake_acceleration
@@ -251,11 +278,14 @@ class DistanceRows:
         self.slack_weight[-1] = imp.slack_weight
         self._pair_own = np.zeros(0, dtype=int)
         self._pair_obstacle = np.zeros(0, dtype=int)
-        self._own_buf = np.zeros(self.pairs, dtype=np.int64)
-        self._obstacle_buf = np.zeros(self.pairs, dtype=np.int64)
+        self._idx = np.zeros((2, self.pairs), dtype=np.int64)
+        self._own_buf, self._obstacle_buf = self._idx
+        self._idx_k = [(self._own_buf[:k], self._obstacle_buf[:k]) for k in range(self.pairs + 1)]
+        """(pair_own, pair_obstacle) views of the first k slots, for every k."""
         self.compiled = qp_kernel.AVAILABLE
         """The pair search runs `collision_kernel.pair_rows` (else `_pairs_numpy`)."""
-        self._exempt_key: bytes | None = None
+        self._exempt_key: tuple | None = None
+        self._exempt_src: object = self  # the `is_static` array last seen (none yet)
         self._exempt_add: np.ndarray | None = None
         self.min_distance = np.inf
         self.table_height = np.inf
@@ -276,6 +306,18 @@ class DistanceRows:
         self._table_radius = np.concatenate([capsules.radius[self._table_caps]] * 2)
         self._x_lo, self._y_lo = (float(v) for v in self._table_lo)
         self._x_hi, self._y_hi = (float(v) for v in self._table_hi)
+        self._consts = np.concatenate(
+            [
+                [self._x_lo, self._x_hi, self._y_lo, self._y_hi, self.table_top],
+                capsules.radius,
+                self._table_radius,
+            ]
+        )
+        """The compiled kernel's constants: table bounds and top, own and table radii [m]."""
+        self._table_ends_i = self._table_ends.astype(np.int64)
+        self._no_obstacles = Obstacles(*np.zeros((4, 1, 3)), np.zeros(1))
+        """A placeholder for ticks without a pair search (the kernel's types stay fixed)."""
+        self._no_exempt = np.zeros((capsules.n, 1))
 
     def invalidate(self) -> None:
         """Forget the distance history (after a reset: the arms may have jumped)."""
@@ -290,6 +332,9 @@ class DistanceRows:
 
     def update(self, obstacles: Obstacles | None) -> None:
         """Fill the rows from the own capsules (already updated) and `obstacles`."""
+        if self.compiled:
+            self._update_compiled(obstacles)
+            return
         self.clear()
         caps = self.caps
         if self.collision_enabled and obstacles is not None and obstacles.radius.size:
@@ -307,9 +352,57 @@ class DistanceRows:
         if self.impact_enabled:
             self._table(caps)
 
+    def _update_compiled(self, obstacles: Obstacles | None) -> None:
+        """`update` in one `collision_kernel.distance_rows` call (same skip test, slots and
+        numbers as the numpy path: `clear`, `_pairs_numpy`, `_table`)."""
+        search = False
+        lower = np.inf
+        if self.collision_enabled and obstacles is not None and obstacles.radius.size:
+            if obstacles is not self._last_obstacles:  # another set: nothing is known
+                self._lower_bound = -np.inf
+                self._last_obstacles = obstacles
+            self._lower_bound -= self._shrink_per_tick
+            lower = self._lower_bound
+            search = lower < self.activation
+        if search:
+            d_min, _, height = self._kernel(obstacles, True, self.impact_enabled)
+            self.min_distance = self._lower_bound = d_min
+        else:
+            _, _, height = self._kernel(self._no_obstacles, False, self.impact_enabled)
+            self.min_distance = lower
+        self.table_height = height
+
+    def _kernel(self, obs: Obstacles, search: bool, table: bool) -> tuple[float, int, float]:
+        """One `collision_kernel.distance_rows` call (`obs`: searched if `search`)."""
+        caps = self.caps
+        exempt = self._exempt(caps, obs) if search else self._no_exempt
+        d_min, k, height = collision_kernel.distance_rows(
+            caps._out,
+            caps.n,
+            obs.packed,
+            obs.radius,
+            exempt,
+            self._consts,
+            self._table_ends_i,
+            self._rows,
+            self.active,
+            self._idx,
+            self.pairs,
+            self.activation,
+            self.margin,
+            search,
+            table,
+        )
+        self._pair_own, self._pair_obstacle = self._idx_k[k]
+        return d_min, k, height
+
     def _pairs(self, caps: ArmCapsules, obs: Obstacles) -> None:
+        """The pair slots against `obs` (the table slot cleared)."""
         if not self.compiled:
             self._pairs_numpy(caps, obs)
+            return
+        if caps is self.caps:  # the tick's kernel (so the controller's warm-up compiles it)
+            self.min_distance = float(self._kernel(obs, True, False)[0])
             return
         d_min, k = collision_kernel.pair_rows(
             caps.a,
@@ -378,7 +471,12 @@ class DistanceRows:
     def _exempt(self, caps: ArmCapsules, obs: Obstacles) -> np.ndarray:
         """0 or inf per (own capsule, obstacle): capsules with `static: false` ignore the
         static obstacles (cached per obstacle layout)."""
-        key = None if obs.is_static is None else obs.is_static.tobytes()
+        if obs.is_static is self._exempt_src and self._exempt_add is not None:
+            if self._exempt_add.shape[1] == obs.radius.size:  # the layout of last tick
+                return self._exempt_add
+        st_key = None if obs.is_static is None else obs.is_static.tobytes()
+        key = (st_key, obs.radius.size)
+        self._exempt_src = obs.is_static
         if key != self._exempt_key or self._exempt_add is None:
             st = np.ones(obs.radius.size, dtype=bool) if obs.is_static is None else obs.is_static
             add = np.zeros((caps.n, obs.radius.size))

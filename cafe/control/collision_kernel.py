@@ -7,6 +7,13 @@ does the same arithmetic (`collision.closest_points`, `capsule_distances` and th
 selection of `_pairs_numpy`, same formulas and order) in one call with plain loops;
 `tests/test_control_limits.py` checks the two against each other. See `qp_kernel` for the
 start-up cost and the fallback without numba.
+
+`distance_rows` wraps it with the rest of `DistanceRows.update` (clearing the slots, the
+table row) and `capsule_ends_views` computes `ArmCapsules`' endpoints straight from
+pinocchio's joint placements (`terms.vector_view`), so that the observation path of one
+arm is one call each, with packed arguments (numba's dispatch costs ~90 ns per array
+argument); `tests/test_control_collision.py` checks both against the numpy paths tick by
+tick.
 """
 
 from __future__ import annotations
@@ -157,3 +164,120 @@ def capsule_ends(H, slot, local, chain, Jw, qd, ends, ends_jac, ends_vel):
             for c in range(nv):
                 acc += ends_jac[e, r, c] * qd[c]
             ends_vel[e, r] = acc
+
+
+@njit(cache=True, nogil=True)
+def capsule_ends_views(oMi, Jw, qd, local, out):
+    """`capsule_ends` straight from pinocchio's memory: `oMi` (njoints x 12: R
+    column-major, t, `terms.vector_view`), `Jw` = `data.J` (WORLD), `local` (m x 4: the
+    endpoint's parent joint, then its position in that joint's frame). Writes `out`, the
+    packed `ArmCapsules` arrays: ends (m x 3), ends_vel (m x 3), ends_jac (m x 3 x 7)."""
+    m = local.shape[0]
+    nv = Jw.shape[1]
+    ends = out[: 3 * m].reshape((m, 3))
+    ends_vel = out[3 * m : 6 * m].reshape((m, 3))
+    ends_jac = out[6 * m :].reshape((m, 3, nv))
+    for e in range(m):
+        parent = int(local[e, 0])
+        Hs = oMi[parent]
+        lx, ly, lz = local[e, 1], local[e, 2], local[e, 3]
+        for r in range(3):
+            ends[e, r] = (Hs[r] * lx + Hs[3 + r] * ly + Hs[6 + r] * lz) + Hs[9 + r]
+        px, py, pz = ends[e, 0], ends[e, 1], ends[e, 2]
+        for c in range(nv):
+            if c < parent:  # joints after the endpoint's parent do not move it
+                wx, wy, wz = Jw[3, c], Jw[4, c], Jw[5, c]
+                ends_jac[e, 0, c] = Jw[0, c] - (py * wz - pz * wy)
+                ends_jac[e, 1, c] = Jw[1, c] - (pz * wx - px * wz)
+                ends_jac[e, 2, c] = Jw[2, c] - (px * wy - py * wx)
+            else:
+                ends_jac[e, 0, c] = 0.0
+                ends_jac[e, 1, c] = 0.0
+                ends_jac[e, 2, c] = 0.0
+        for r in range(3):
+            acc = 0.0
+            for c in range(nv):
+                acc += ends_jac[e, r, c] * qd[c]
+            ends_vel[e, r] = acc
+
+
+@njit(cache=True, nogil=True)
+def distance_rows(
+    caps_out,
+    n,
+    obs,
+    obs_radius,
+    exempt,
+    consts,
+    table_ends,
+    rows,
+    active,
+    idx,
+    pairs,
+    activation,
+    margin,
+    do_pairs,
+    do_table,
+):
+    """`DistanceRows.update` after its skip test, in one call: clears `active`, fills the
+    pair slots with `pair_rows` (if `do_pairs`) and the table slot (index `pairs`, if
+    `do_table`; as `DistanceRows._table`). `caps_out`: the packed `ArmCapsules` arrays
+    (n capsules), `obs`: the packed obstacles (a, b, va, vb; m x 3 each), `consts`: table
+    x_lo, x_hi, y_lo, y_hi, top [m], the own radii (n), the table endpoints' radii; `rows`:
+    the packed jac (slots x 7), rate, gap; `idx`: pair_own, pair_obstacle. Returns
+    (min_distance [m], k pairs, table_height [m]; inf where not computed)."""
+    m2 = 2 * n
+    slots = active.shape[0]
+    nv = (caps_out.shape[0] // m2 - 6) // 3
+    ends = caps_out[: 3 * m2].reshape((m2, 3))
+    ends_vel = caps_out[3 * m2 : 6 * m2].reshape((m2, 3))
+    ends_jac = caps_out[6 * m2 :].reshape((m2, 3, nv))
+    jac = rows[: slots * nv].reshape((slots, nv))
+    rate = rows[slots * nv : slots * (nv + 1)]
+    gap = rows[slots * (nv + 1) : slots * (nv + 2)]
+    for i in range(slots):
+        active[i] = False
+    d_min = np.inf
+    k = 0
+    if do_pairs:
+        d_min, k = pair_rows(
+            ends[:n],
+            ends[n:],
+            consts[5 : 5 + n],
+            obs[0],
+            obs[1],
+            obs_radius,
+            exempt,
+            ends_jac,
+            ends_vel,
+            obs[2],
+            obs[3],
+            pairs,
+            activation,
+            margin,
+            jac,
+            rate,
+            gap,
+            active,
+            idx[0],
+            idx[1],
+        )
+    height = np.inf
+    t = table_ends.shape[0]
+    if do_table and t > 0:
+        e = 0
+        low = ends[table_ends[0], 2] - consts[5 + n]
+        for q in range(1, t):  # the first lowest, as numpy's argmin
+            lq = ends[table_ends[q], 2] - consts[5 + n + q]
+            if lq < low:
+                e, low = q, lq
+        end = table_ends[e]
+        x, y, r = ends[end, 0], ends[end, 1], consts[5 + n + e]
+        if consts[0] - r <= x <= consts[1] + r and consts[2] - r <= y <= consts[3] + r:
+            height = low - consts[4]
+            for c in range(nv):
+                jac[pairs, c] = ends_jac[end, 2, c]
+            rate[pairs] = ends_vel[end, 2]
+            gap[pairs] = height
+            active[pairs] = True
+    return d_min, k, height

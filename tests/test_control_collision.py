@@ -1,0 +1,121 @@
+"""The compiled observation path of the collision rows (`ArmCapsules` on pinocchio's
+memory, `DistanceRows` in one kernel) against the numpy reference, tick by tick."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cafe.control import qp_kernel
+
+pytestmark = pytest.mark.skipif(not qp_kernel.AVAILABLE, reason="numba kernels off")
+
+
+def _arm(cfg, models, side):
+    from cafe.control.collision import ArmCapsules
+    from cafe.control.terms import ModelTerms
+
+    terms = ModelTerms(models[side])
+    return terms, ArmCapsules(models[side], cfg), np.asarray(cfg.robot.arms[side].home_q)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_capsules_from_pinocchio_views_match_numpy(cfg, models, seed):
+    """Endpoints, velocities and Jacobians (same array objects) equal the numpy path's to
+    1e-12 [m, m/s] at random states, also after switching to another `Data`."""
+    from cafe.control.collision import ArmCapsules
+    from cafe.control.terms import ModelTerms
+
+    rng = np.random.default_rng(seed)
+    model = models["right"]
+    caps, ref = ArmCapsules(model, cfg), ArmCapsules(model, cfg)
+    ref.compiled = False
+    held = (caps.ends, caps.ends_vel, caps.ends_jac)
+    for terms in (ModelTerms(model), ModelTerms(model)):
+        for _ in range(10):
+            q = rng.uniform(model.lowerPositionLimit, model.upperPositionLimit)
+            qd = rng.uniform(-2.0, 2.0, 7)
+            terms.update(q, qd)
+            caps.update(terms.data, qd)
+            ref.update(terms.data, qd)
+            assert caps._bound is terms.data
+            for got, want in zip(held, (ref.ends, ref.ends_vel, ref.ends_jac), strict=True):
+                np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+def test_obstacles_are_packed_views(cfg, models):
+    """`Obstacles.a/b/va/vb` are views onto `packed`, so in-place writes (as the bimanual
+    controller's) reach the kernel."""
+    from cafe.control.collision import ArmCapsules, Obstacles
+
+    caps = ArmCapsules(models["left"], cfg)
+    obs = Obstacles.join(caps, Obstacles.static(cfg))
+    obs.a[:2] = 1.0
+    obs.vb[-1] = 2.0
+    assert (obs.packed[0, :2] == 1.0).all() and (obs.packed[3, -1] == 2.0).all()
+    assert obs.packed.shape == (4, caps.n + 1, 3)
+
+
+def _far_sphere():
+    from cafe.control.collision import Obstacles
+
+    p = np.array([[3.0, 0.0, 1.0]])
+    return Obstacles(p, p.copy(), np.zeros((1, 3)), np.zeros((1, 3)), np.array([0.1]))
+
+
+@pytest.mark.parametrize("scene", ["other_arm_and_torso", "far_sphere", "none"])
+def test_compiled_distance_rows_match_numpy_tick_by_tick(cfg, models, scene):
+    """200 ticks of both arms swinging in towards each other and down to the table: every
+    slot (`active`, `jac`, `rate`, `gap`), `min_distance`, `table_height` and the pair
+    names equal the numpy path's (1e-12), through the search-skipping ticks too."""
+    from cafe.control.collision import DistanceRows, Obstacles
+
+    left, right = _arm(cfg, models, "left"), _arm(cfg, models, "right")
+    rows = {}
+    for compiled in (True, False):
+        rows[compiled] = DistanceRows(cfg, left[1])
+        rows[compiled].compiled = compiled
+    static = Obstacles.static(cfg)
+    obstacles = {
+        "other_arm_and_torso": Obstacles.join(right[1], static),
+        "far_sphere": _far_sphere(),
+        "none": None,
+    }[scene]
+    n = left[1].n
+    seen = {"pairs": 0, "skipped": 0, "table": 0}
+    dt = 1.0 / cfg.control.rate_hz
+    prev = np.inf
+    for tick in range(200):
+        t = tick * dt
+        # Shoulder/elbow swing towards the middle and the hand towards the table.
+        amp = np.array([0.9, 0.7, 0.5, -0.8, 0.4, 0.9, 0.3])  # [rad]
+        wave = amp * np.sin(3 * np.pi * t)
+        dwave = amp * 3 * np.pi * np.cos(3 * np.pi * t)
+        for terms, caps, home in (left, right):
+            s = 1.0 if caps is left[1] else -1.0  # mirrored: towards each other
+            terms.update(home + s * wave, s * dwave)
+            caps.update(terms.data, s * dwave)
+        if scene == "other_arm_and_torso":
+            obstacles.a[:n], obstacles.b[:n] = right[1].ends[:n], right[1].ends[n:]
+            obstacles.va[:n], obstacles.vb[:n] = right[1].ends_vel[:n], right[1].ends_vel[n:]
+        for d in rows.values():
+            d.update(obstacles)
+        got, ref = rows[True], rows[False]
+        np.testing.assert_array_equal(got.active, ref.active)
+        for name in ("jac", "rate", "gap"):
+            np.testing.assert_allclose(getattr(got, name), getattr(ref, name), atol=1e-12)
+        assert got.min_distance == pytest.approx(ref.min_distance, abs=1e-12)
+        assert got.table_height == pytest.approx(ref.table_height, abs=1e-12)
+        assert got.pair_names == ref.pair_names
+        seen["pairs"] += bool(got.active[: got.pairs].any())
+        # A skipped search: the bound only shrank by the per-tick step.
+        seen["skipped"] += bool(prev - got.min_distance == pytest.approx(got._shrink_per_tick))
+        prev = got.min_distance
+        seen["table"] += bool(got.active[-1])
+    assert seen["table"] > 0
+    if scene == "other_arm_and_torso":
+        assert seen["pairs"] > 0
+    else:
+        assert seen["pairs"] == 0
+    if scene != "none":
+        assert seen["skipped"] > 0  # both branches of the search test were compared
