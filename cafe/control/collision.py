@@ -309,11 +309,13 @@ class DistanceRows:
         self._consts = np.concatenate(
             [
                 [self._x_lo, self._x_hi, self._y_lo, self._y_hi, self.table_top],
+                [capsules.n, self.pairs, self.activation, self.margin],
                 capsules.radius,
                 self._table_radius,
             ]
         )
-        """The compiled kernel's constants: table bounds and top, own and table radii [m]."""
+        """The compiled kernel's constants: table bounds and top [m], capsules, pairs,
+        activation distance and margin [m], own and table radii [m]."""
         self._table_ends_i = self._table_ends.astype(np.int64)
         self._no_obstacles = Obstacles(*np.zeros((4, 1, 3)), np.zeros(1))
         """A placeholder for ticks without a pair search (the kernel's types stay fixed)."""
@@ -378,7 +380,6 @@ class DistanceRows:
         exempt = self._exempt(caps, obs) if search else self._no_exempt
         d_min, k, height = collision_kernel.distance_rows(
             caps._out,
-            caps.n,
             obs.packed,
             obs.radius,
             exempt,
@@ -387,9 +388,6 @@ class DistanceRows:
             self._rows,
             self.active,
             self._idx,
-            self.pairs,
-            self.activation,
-            self.margin,
             search,
             table,
         )

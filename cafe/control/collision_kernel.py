@@ -54,18 +54,47 @@ def pair_rows(
     pair_obstacle,
 ):
     """Fills the first k slots (`jac`, `rate`, `gap`, `active`, `pair_own`,
-    `pair_obstacle`) like `DistanceRows._pairs_numpy`; returns (min_distance [m], k)."""
+    `pair_obstacle`) like `DistanceRows._pairs_numpy`; returns (min_distance [m], k).
+
+    Only each own capsule's closest obstacle is kept (its first minimum, as numpy's
+    argmin), so a pair is skipped when a lower bound of its distance (centre distance
+    minus half-lengths and radii, less 1e-9 m for rounding) already exceeds the row's best
+    so far: it could not be the row's minimum, nor the overall one."""
     n = a.shape[0]
     m = obs_a.shape[0]
-    dist = np.empty((n, m))
-    S = np.empty((n, m))
-    T = np.empty((n, m))
+    if m == 0 or n == 0:
+        return np.inf, 0
+    best = np.empty(n, dtype=np.int64)
+    work = np.empty((3, n))  # the row's best distance and its closest-point parameters
+    d_best, s_best, t_best = work[0], work[1], work[2]
+    ocx = np.empty((4, m))  # obstacle centres and half-lengths + radii
+    for j in range(m):
+        hx = 0.5 * (obs_b[j, 0] - obs_a[j, 0])
+        hy = 0.5 * (obs_b[j, 1] - obs_a[j, 1])
+        hz = 0.5 * (obs_b[j, 2] - obs_a[j, 2])
+        ocx[0, j] = obs_a[j, 0] + hx
+        ocx[1, j] = obs_a[j, 1] + hy
+        ocx[2, j] = obs_a[j, 2] + hz
+        ocx[3, j] = np.sqrt(hx * hx + hy * hy + hz * hz) + obs_radius[j]
     d_min = np.inf
     for i in range(n):
         p1x, p1y, p1z = a[i, 0], a[i, 1], a[i, 2]
         d1x, d1y, d1z = b[i, 0] - p1x, b[i, 1] - p1y, b[i, 2] - p1z
         aa = d1x * d1x + d1y * d1y + d1z * d1z
+        cx, cy, cz = p1x + 0.5 * d1x, p1y + 0.5 * d1y, p1z + 0.5 * d1z
+        reach_i = 0.5 * np.sqrt(aa) + radius[i] + 1e-9
+        jb = -1
+        db = np.inf
+        sb = 0.0
+        tb = 0.0
         for j in range(m):
+            if jb >= 0:
+                reach = db + reach_i + ocx[3, j]
+                if reach <= 0.0:  # cannot be closer than the best one
+                    continue
+                ux, uy, uz = cx - ocx[0, j], cy - ocx[1, j], cz - ocx[2, j]
+                if ux * ux + uy * uy + uz * uz > reach * reach:
+                    continue
             p2x, p2y, p2z = obs_a[j, 0], obs_a[j, 1], obs_a[j, 2]
             d2x, d2y, d2z = obs_b[j, 0] - p2x, obs_b[j, 1] - p2y, obs_b[j, 2] - p2z
             rx, ry, rz = p1x - p2x, p1y - p2y, p1z - p2z
@@ -84,52 +113,50 @@ def pair_rows(
             dz = (p1z + s * d1z) - (p2z + t * d2z)
             d = np.sqrt(dx * dx + dy * dy + dz * dz) - radius[i] - obs_radius[j]
             d += exempt[i, j]
-            dist[i, j] = d
-            S[i, j] = s
-            T[i, j] = t
-            if d < d_min:
-                d_min = d
-    # One candidate per own capsule (its closest obstacle), the closest `pairs` get slots.
-    best = np.empty(n, dtype=np.int64)
-    d_best = np.empty(n)
-    for i in range(n):
-        jb = 0
-        for j in range(1, m):
-            if dist[i, j] < dist[i, jb]:
-                jb = j
+            if jb < 0 or d < db:
+                jb, db, sb, tb = j, d, s, t
         best[i] = jb
-        d_best[i] = dist[i, jb]
-    order = np.argsort(d_best, kind="mergesort")  # stable, as numpy's small-array sort
+        d_best[i] = db
+        s_best[i] = sb
+        t_best[i] = tb
+        if db < d_min:
+            d_min = db
+    # The closest `pairs` rows get the slots, in a stable order (as numpy's argsort).
     k = 0
-    for q in range(min(pairs, n)):
-        i = order[q]
+    taken = 0
+    while taken < min(pairs, n):
+        i = -1
+        for r in range(n):  # the next smallest not yet taken (first on ties)
+            if best[r] >= 0 and (i < 0 or d_best[r] < d_best[i]):
+                i = r
+        j = best[i]
+        best[i] = -1 - j  # taken
+        taken += 1
         if not d_best[i] < activation:
             continue
-        j = best[i]
-        s = S[i, j]
-        t = T[i, j]
-        diff = np.empty(3)
-        for r in range(3):
-            p1 = a[i, r] + s * (b[i, r] - a[i, r])
-            p2 = obs_a[j, r] + t * (obs_b[j, r] - obs_a[j, r])
-            diff[r] = p1 - p2
-        norm = np.sqrt(diff[0] * diff[0] + diff[1] * diff[1] + diff[2] * diff[2])
+        s = s_best[i]
+        t = t_best[i]
+        nx = (a[i, 0] + s * (b[i, 0] - a[i, 0])) - (obs_a[j, 0] + t * (obs_b[j, 0] - obs_a[j, 0]))
+        ny = (a[i, 1] + s * (b[i, 1] - a[i, 1])) - (obs_a[j, 1] + t * (obs_b[j, 1] - obs_a[j, 1]))
+        nz = (a[i, 2] + s * (b[i, 2] - a[i, 2])) - (obs_a[j, 2] + t * (obs_b[j, 2] - obs_a[j, 2]))
+        norm = np.sqrt(nx * nx + ny * ny + nz * nz)
         if norm < 1e-9:  # axes intersect: push apart along the segment midpoints
-            for r in range(3):
-                diff[r] = 0.5 * (a[i, r] + b[i, r] - obs_a[j, r] - obs_b[j, r])
-            norm = max(np.sqrt(diff[0] * diff[0] + diff[1] * diff[1] + diff[2] * diff[2]), 1e-12)
+            nx = 0.5 * (a[i, 0] + b[i, 0] - obs_a[j, 0] - obs_b[j, 0])
+            ny = 0.5 * (a[i, 1] + b[i, 1] - obs_a[j, 1] - obs_b[j, 1])
+            nz = 0.5 * (a[i, 2] + b[i, 2] - obs_a[j, 2] - obs_b[j, 2])
+            norm = max(np.sqrt(nx * nx + ny * ny + nz * nz), 1e-12)
+        nx, ny, nz = nx / norm, ny / norm, nz / norm
         rt = 0.0
         for r in range(3):
-            nr = diff[r] / norm
+            nr = nx if r == 0 else (ny if r == 1 else nz)
             v_own = (1.0 - s) * ends_vel[i, r] + s * ends_vel[n + i, r]
             v_obs = (1.0 - t) * obs_va[j, r] + t * obs_vb[j, r]
             rt += (v_own - v_obs) * nr
-            diff[r] = nr
         for col in range(jac.shape[1]):
-            acc = 0.0
-            for r in range(3):
-                acc += diff[r] * ((1.0 - s) * ends_jac[i, r, col] + s * ends_jac[n + i, r, col])
-            jac[k, col] = acc
+            jx = (1.0 - s) * ends_jac[i, 0, col] + s * ends_jac[n + i, 0, col]
+            jy = (1.0 - s) * ends_jac[i, 1, col] + s * ends_jac[n + i, 1, col]
+            jz = (1.0 - s) * ends_jac[i, 2, col] + s * ends_jac[n + i, 2, col]
+            jac[k, col] = nx * jx + ny * jy + nz * jz
         rate[k] = rt
         gap[k] = d_best[i] - margin
         active[k] = True
@@ -203,29 +230,21 @@ def capsule_ends_views(oMi, Jw, qd, local, out):
 
 @njit(cache=True, nogil=True)
 def distance_rows(
-    caps_out,
-    n,
-    obs,
-    obs_radius,
-    exempt,
-    consts,
-    table_ends,
-    rows,
-    active,
-    idx,
-    pairs,
-    activation,
-    margin,
-    do_pairs,
-    do_table,
+    caps_out, obs, obs_radius, exempt, consts, table_ends, rows, active, idx, do_pairs, do_table
 ):
     """`DistanceRows.update` after its skip test, in one call: clears `active`, fills the
     pair slots with `pair_rows` (if `do_pairs`) and the table slot (index `pairs`, if
-    `do_table`; as `DistanceRows._table`). `caps_out`: the packed `ArmCapsules` arrays
-    (n capsules), `obs`: the packed obstacles (a, b, va, vb; m x 3 each), `consts`: table
-    x_lo, x_hi, y_lo, y_hi, top [m], the own radii (n), the table endpoints' radii; `rows`:
+    `do_table`; as `DistanceRows._table`). `caps_out`: the packed `ArmCapsules` arrays,
+    `obs`: the packed obstacles (a, b, va, vb; m x 3 each), `consts`: table x_lo, x_hi,
+    y_lo, y_hi, top [m], then n (capsules), pairs, activation distance, margin [m], the n
+    own radii and the table endpoints' radii [m] (one array: numba's dispatch costs
+    ~0.1 µs per argument); `rows`:
     the packed jac (slots x 7), rate, gap; `idx`: pair_own, pair_obstacle. Returns
     (min_distance [m], k pairs, table_height [m]; inf where not computed)."""
+    n = int(consts[5])
+    pairs = int(consts[6])
+    activation, margin = consts[7], consts[8]
+    r0 = 9  # where the radii start
     m2 = 2 * n
     slots = active.shape[0]
     nv = (caps_out.shape[0] // m2 - 6) // 3
@@ -243,7 +262,7 @@ def distance_rows(
         d_min, k = pair_rows(
             ends[:n],
             ends[n:],
-            consts[5 : 5 + n],
+            consts[r0 : r0 + n],
             obs[0],
             obs[1],
             obs_radius,
@@ -266,13 +285,13 @@ def distance_rows(
     t = table_ends.shape[0]
     if do_table and t > 0:
         e = 0
-        low = ends[table_ends[0], 2] - consts[5 + n]
+        low = ends[table_ends[0], 2] - consts[r0 + n]
         for q in range(1, t):  # the first lowest, as numpy's argmin
-            lq = ends[table_ends[q], 2] - consts[5 + n + q]
+            lq = ends[table_ends[q], 2] - consts[r0 + n + q]
             if lq < low:
                 e, low = q, lq
         end = table_ends[e]
-        x, y, r = ends[end, 0], ends[end, 1], consts[5 + n + e]
+        x, y, r = ends[end, 0], ends[end, 1], consts[r0 + n + e]
         if consts[0] - r <= x <= consts[1] + r and consts[2] - r <= y <= consts[3] + r:
             height = low - consts[4]
             for c in range(nv):
