@@ -119,3 +119,42 @@ def test_compiled_distance_rows_match_numpy_tick_by_tick(cfg, models, scene):
         assert seen["pairs"] == 0
     if scene != "none":
         assert seen["skipped"] > 0  # both branches of the search test were compared
+
+
+def test_pair_search_matches_numpy_on_random_capsule_clouds(cfg, models):
+    """The compiled search (with its skip bound) against `_pairs_numpy` on 200 random
+    clouds of own and obstacle capsules, dense enough for ties of the best obstacle,
+    crossing axes and many active pairs: same slots, numbers to 1e-12."""
+    from cafe.control.collision import ArmCapsules, DistanceRows, Obstacles
+
+    rng = np.random.default_rng(11)
+    caps = ArmCapsules(models["left"], cfg)
+    n = caps.n
+    for trial in range(200):
+        scale = 0.3 if trial % 2 else 1.0
+        caps.ends[:] = rng.uniform(-scale, scale, caps.ends.shape)
+        caps.ends_vel[:] = rng.normal(size=caps.ends_vel.shape)
+        caps.ends_jac[:] = rng.normal(size=caps.ends_jac.shape)
+        m = int(rng.integers(1, 12))
+        a = rng.uniform(-scale, scale, (m, 3))
+        b = a + rng.uniform(-0.5, 0.5, (m, 3)) * (rng.random((m, 1)) < 0.8)  # some spheres
+        if trial % 5 == 0:
+            caps.ends[n + 1] = caps.ends[1]  # an own sphere on an obstacle's axis
+            a[0], b[0] = caps.ends[1] - 0.1, caps.ends[1] + 0.1
+        obs = Obstacles(
+            a,
+            b,
+            rng.normal(size=(m, 3)),
+            rng.normal(size=(m, 3)),
+            rng.uniform(0.01, 0.1, m),
+            rng.random(m) < 0.3,
+        )
+        got, ref = DistanceRows(cfg, caps), DistanceRows(cfg, caps)
+        got.update(obs)
+        ref.compiled = False
+        ref.update(obs)
+        np.testing.assert_array_equal(got.active, ref.active)
+        assert got.pair_names == ref.pair_names
+        assert got.min_distance == pytest.approx(ref.min_distance, abs=1e-12)
+        for name in ("jac", "rate", "gap"):
+            np.testing.assert_allclose(getattr(got, name), getattr(ref, name), atol=1e-12)
