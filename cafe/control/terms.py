@@ -1,7 +1,10 @@
 """Rigid-body terms of one arm at the current state, from pinocchio (world frame).
 
 Everything is computed into preallocated arrays (`ModelTerms`), so that the 500 Hz loop
-allocates as little as possible.
+allocates as little as possible. Per tick: one `pin.computeAllTerms`, then one compiled
+call (`terms_kernel.terms_values`) that reads pinocchio's `Data` through numpy views onto
+its own memory (`vector_view`) and writes every public array; the pinocchio/numpy path
+(`ModelTerms._update_numpy`) stays as the reference (`CAFE_NUMBA=0`, and the tests).
 """
 
 from __future__ import annotations
@@ -69,7 +72,7 @@ class ModelTerms:
 
     def __init__(self, model: pin.Model, frame: str = TCP_FRAME) -> None:
         self.model = model
-        self.data = model.createData()
+        self._data = model.createData()
         if not model.existFrame(frame):
             from cafe.control.errors import ControlSetupError
 
@@ -114,10 +117,18 @@ class ModelTerms:
         """`update` runs `terms_kernel.terms_values` on pinocchio's memory (else the numpy
         reference `_update_numpy`)."""
 
+    @property
+    def data(self) -> pin.Data:
+        """pinocchio's workspace at the last state (read-only attribute: the kernel's views
+        point into this `Data`)."""
+        return self._data
+
     def update(self, q: np.ndarray, qd: np.ndarray) -> None:
-        """Recompute every term at (q [rad], q̇ [rad/s])."""
+        """Recompute every term at (q [rad], q̇ [rad/s]). `data` then holds
+        `computeAllTerms`' results (placements `oMi`, `v`, `a` at q̈ = 0, `J`, `M`, ...;
+        not the frame placements `oMf`)."""
         if self.compiled:
-            pin.computeAllTerms(self.model, self.data, q, qd)
+            pin.computeAllTerms(self.model, self._data, q, qd)
             dM, dJ, nle, g, oMi, v, a = self._views
             if terms_kernel.terms_values(
                 dM, dJ, nle, g, oMi, v, a, self._frame, self._parent, qd, self._out
