@@ -168,9 +168,7 @@ def _operator_include(data: dict, base_dir: Path | None) -> dict:
     return {**data, "operator": load_operator_profile(path).model_dump()}
 
 
-def config_from_dict(
-    data: Any, source: str = "<dict>", base_dir: Path | None = None
-) -> CafeConfig:
+def config_from_dict(data: Any, source: str = "<dict>", base_dir: Path | None = None) -> CafeConfig:
     """Validate plain data (as YAML or JSON would give) in strict mode; `base_dir`
     resolves a relative `operator: FILE` include."""
     if not isinstance(data, dict):
