@@ -7,7 +7,10 @@ counted as at least N missed ticks); nothing depends on how fast the machine is.
 import asyncio
 import time
 
+import pytest
+
 from cafe.service.control_loop import ControlTask, LoopStats
+from cafe.service.deadline_timer import DeadlineTimer
 
 
 async def run_for(task: ControlTask, ticks: int) -> None:
@@ -55,7 +58,7 @@ async def test_other_tasks_run_while_the_control_task_waits():
 
     # spin_window = the whole period: the task never sleeps, so the bystander runs only
     # if the spin itself yields to the event loop.
-    task = ControlTask(tick, 500.0, stats, spin_window=1.0 / 500.0)
+    task = ControlTask(tick, 500.0, stats, spin_window=1.0 / 500.0, precise_timer=False)
     bystander = asyncio.ensure_future(other())
     await asyncio.sleep(0)  # let the bystander start
     served["n"] = 0
@@ -78,3 +81,39 @@ async def test_coroutine_ticks_and_the_ticked_event():
     await run_for(task, 5)
     assert waiter.done()
     assert seen[:5] == [0, 1, 2, 3, 4]
+
+
+async def test_the_deadline_timer_never_wakes_early_and_lets_the_loop_run():
+    """timerfd wake-ups (Linux): never before the requested time; meanwhile the event
+    loop serves other tasks (it is a watched file descriptor, not a spin)."""
+    timer = DeadlineTimer.open()
+    if timer is None:
+        pytest.skip("no timerfd on this system")
+    served = {"n": 0}
+
+    async def other():
+        while True:
+            served["n"] += 1
+            await asyncio.sleep(0)
+
+    bystander = asyncio.ensure_future(other())
+    try:
+        for _ in range(20):
+            t = time.perf_counter() + 0.003
+            await timer.sleep_until(t)
+            assert time.perf_counter() >= t
+        await timer.sleep_until(time.perf_counter() - 1.0)  # past: returns at once
+    finally:
+        bystander.cancel()
+        timer.close()
+    assert served["n"] > 20
+
+
+async def test_the_control_task_uses_the_precise_timer_on_linux():
+    stats = LoopStats()
+    task = ControlTask(lambda: None, 500.0, stats)
+    await run_for(task, 20)
+    expected = "timerfd" if DeadlineTimer.open_possible() else "asyncio"
+    assert task.timer_kind == expected
+    # Deadlines still hold: a tick never starts before its deadline.
+    assert stats.lateness_us.percentile(0) >= 0.0

@@ -13,6 +13,7 @@ import sys
 from cafe.config import CafeConfig
 from cafe.config.network import check_network
 from cafe.errors import ConfigError
+from cafe.service.deadline_timer import DeadlineTimer
 from cafe.service.realtime import apply_realtime, validate_cpu
 
 
@@ -86,6 +87,12 @@ async def _serve(
     rt = apply_realtime(cfg.service.realtime, cfg.service.rt_priority, cfg.service.cpu)
     print_banner(service, demo)
     print(f"  realtime        {rt.line()}", flush=True)
+    wake = (
+        "timerfd (µs wake-ups, no spinning between ticks)"
+        if DeadlineTimer.open_possible()
+        else "asyncio timers (ms resolution: the loop spins up to 1.5 ms before each tick)"
+    )
+    print(f"  tick wake-up    {wake}", flush=True)
     if view_proc is not None:
         print(f"  operator view   {view_proc.url}  (perception process, pid {view_proc.pid})")
     if demo:

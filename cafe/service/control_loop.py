@@ -1,7 +1,10 @@
 """The 500 Hz control task: absolute deadlines, a bounded spin, counted missed ticks.
 
 Timing model. Tick k is due at `t0 + k·T`. The task sleeps on the event loop until
-`spin_window` before the deadline (libuv timers have millisecond resolution), then yields
+`timer_lead` (150 µs) before the deadline on a Linux timerfd (`deadline_timer`, µs
+precision), or, without one, until `spin_window` before it on asyncio's timers (libuv
+timers have millisecond resolution: the task then spends up to 1.5 ms of every period
+spinning, i.e. a whole core), then yields
 with `asyncio.sleep(0)` until `hard_spin` (200 µs) before it — the event loop keeps
 serving datagrams and the publisher while it waits, so the spin never starves the other
 tasks — and busy-waits the last 200 µs, so that no callback starting just before the
@@ -22,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from cafe import ARMS
+from cafe.service.deadline_timer import DeadlineTimer
 from cafe.service.stats import RateMeter, RollingStats
 
 
@@ -72,6 +76,8 @@ class ControlTask:
         *,
         spin_window: float = 0.0015,
         hard_spin: float = 0.0002,
+        timer_lead: float = 0.00015,
+        precise_timer: bool = True,
         clock: Callable[[], float] = time.perf_counter,
         after_tick: Callable[[], None] | None = None,
     ) -> None:
@@ -83,6 +89,12 @@ class ControlTask:
         self.stats = stats
         self.spin_window = spin_window
         self.hard_spin = hard_spin
+        self.timer_lead = timer_lead
+        """How long before a deadline the timerfd wakes the task [s] (its wake-up latency
+        and the loop's other callbacks fit in it; the spin covers the rest)."""
+        self._want_timer = precise_timer and clock is time.perf_counter
+        self.timer_kind = "asyncio"
+        """Which wake-up `run()` uses: "timerfd" (Linux, µs) or "asyncio" (ms)."""
         self._clock = clock
         self._running = False
         self.ticked = asyncio.Event()
@@ -97,14 +109,27 @@ class ControlTask:
         period = self.period
         stats = self.stats
         self._running = True
+        timer = DeadlineTimer.open() if self._want_timer else None
+        self.timer_kind = "asyncio" if timer is None else "timerfd"
+        try:
+            await self._run(timer, clock, period, stats)
+        finally:
+            if timer is not None:
+                timer.close()
+
+    async def _run(self, timer: DeadlineTimer | None, clock, period: float, stats) -> None:
         t0 = clock()
         k = 0
+        lead = self.spin_window if timer is None else self.timer_lead
         while self._running:
             deadline = t0 + k * period
             remaining = deadline - clock()
             yielded = False
-            if remaining > self.spin_window:
-                await asyncio.sleep(remaining - self.spin_window)
+            if remaining > lead:
+                if timer is None:
+                    await asyncio.sleep(remaining - lead)
+                else:
+                    await timer.sleep_until(deadline - lead)
                 yielded = True
             # Bounded spin: at most spin_window, yielding to the event loop each turn, except
             # for the last `hard_spin` before the deadline: a callback that starts there
