@@ -381,3 +381,33 @@ def osqp_status(name):
     import osqp
 
     return getattr(osqp.SolverStatus, name)
+
+
+@pytest.mark.parametrize("bad", [None, "nan", "inf"])
+def test_solved_torque_compiled_matches_numpy(ctl, bad):
+    """τ = M q̈_0 + h and the bookkeeping after a solve: the compiled kernel and the numpy
+    path give the same numbers; a non-finite solution changes nothing but τ."""
+    rng = np.random.default_rng(7)
+    q, qd = random_state(ctl, rng)
+    ctl.terms.update(q, qd)
+    x = rng.standard_normal(ctl.qp.n)
+    if bad:
+        x[3] = np.nan if bad == "nan" else np.inf
+    out = {}
+    for compiled in (True, False):
+        ctl.qp.compiled = compiled
+        ctl.qdd_prev[:] = 1.0
+        ctl.tau_qp[:] = 2.0
+        ctl.qd_next_qp[:] = 3.0
+        tau = np.zeros(NV)
+        ok = ctl._solved_torque(x, qd, tau)
+        out[compiled] = (ok, tau, ctl.qdd_prev.copy(), ctl.tau_qp.copy(), ctl.qd_next_qp.copy())
+    ctl.qp.compiled = True
+    assert out[True][0] == out[False][0] == (bad is None)
+    for a, b in zip(out[True][1:], out[False][1:], strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    if bad is None:
+        np.testing.assert_allclose(out[True][1], ctl.terms.M @ x[:NV] + ctl.terms.h, atol=1e-12)
+        np.testing.assert_allclose(out[True][4], qd + ctl.dt * x[:NV], atol=1e-15)
+    else:
+        np.testing.assert_array_equal(out[True][2], np.ones(NV))  # untouched

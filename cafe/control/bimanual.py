@@ -52,8 +52,7 @@ class BimanualController:
         twists: dict[str, np.ndarray | None] | None = None,
     ) -> dict[str, ControlStatus]:
         """One tick of both arms; writes `taus[side]` [Nm], returns the statuses."""
-        for s, c in self.arms.items():
-            c.observe(states[s].q, states[s].qd)
+        observed = {s: c.observe(states[s].q, states[s].qd) for s, c in self.arms.items()}
         out = {}
         for s, c in self.arms.items():
             obstacles = self._obstacles[s]
@@ -70,6 +69,7 @@ class BimanualController:
                 taus[s],
                 twist_world_target=None if twists is None else twists.get(s),
                 obstacles=obstacles,
+                observed=observed[s],
             )
         return out
 

@@ -24,6 +24,7 @@ import numpy as np
 import pinocchio as pin
 
 from cafe.config.models import CafeConfig
+from cafe.control import qp_kernel
 from cafe.control.collision import ArmCapsules, DistanceRows, Obstacles
 from cafe.control.errors import ControlSetupError
 from cafe.control.impedance import ImpedanceModel
@@ -232,6 +233,12 @@ class ArmController:
         self._observed = False
         tau, cmd = self.terms.h.copy(), self.terms.h - self.terms.g
         self.guard.apply(self.terms, self._obs_q, self._obs_qd, tau, cmd)
+        if self.qp.compiled:
+            z = np.zeros(NV)
+            qp_kernel.solved_torque(
+                self.terms.M, self.terms.h, np.zeros(self.qp.n), self._obs_qd, self.dt,
+                tau, z, z.copy(), z.copy(),
+            )  # fmt: skip
         dist = self.distances
         if dist.collision_enabled:
             dist._pairs(self.capsules, Obstacles.join(self.capsules, self.static_obstacles))
@@ -297,6 +304,7 @@ class ArmController:
         *,
         twist_world_target: np.ndarray | None = None,
         obstacles: Obstacles | None = None,
+        observed: bool = False,
     ) -> ControlStatus:
         """One control tick at the measured (q [rad], q̇ [rad/s]) towards `T_world_target`
         (TCP pose in the world frame). Writes the total torque [Nm] into `tau_out`.
@@ -304,7 +312,8 @@ class ArmController:
         `twist_world_target` [m/s | rad/s] (world axes): the target's own motion, if the
         caller knows it; otherwise it is estimated from consecutive targets. `obstacles`:
         capsules to keep away from (default: the static ones, e.g. the torso); the other
-        arm's via `BimanualController`."""
+        arm's via `BimanualController`. `observed`: the caller has just run `observe(q, qd)`
+        with these very arrays, unchanged since (skips comparing them again)."""
         t0 = time.perf_counter_ns()
         if not self._initialised:
             self.reset(q if np.all(np.isfinite(q)) else self.q_home)
@@ -313,9 +322,10 @@ class ArmController:
         R_t = T_world_target.rotation
         self.held_back = False
         self.impact_limited = False
+        # observe() accepted (q, q̇) only if they were finite: no need to check them again.
+        known = observed and self._observed
         if not (
-            np.isfinite(q).all()
-            and np.isfinite(qd).all()
+            (known or (np.isfinite(q).all() and np.isfinite(qd).all()))
             and np.isfinite(p_t).all()
             and np.isfinite(R_t).all()
             and (twist_world_target is None or np.isfinite(twist_world_target).all())
@@ -331,9 +341,12 @@ class ArmController:
         else:
             t1 = time.perf_counter_ns()
             if not (
-                self._observed
-                and np.array_equal(q, self._obs_q)
-                and np.array_equal(qd, self._obs_qd)
+                known
+                or (
+                    self._observed
+                    and np.array_equal(q, self._obs_q)
+                    and np.array_equal(qd, self._obs_qd)
+                )
             ):
                 self.observe(q, qd)
             self._observed = False
@@ -366,15 +379,8 @@ class ArmController:
             self.last_iterations = self.solver.iterations
             x = self.solver.x
             if osqp_status == OSQP_SOLVED:
-                qdd0 = x[:NV]
-                np.dot(self.terms.M, qdd0, out=tau)
-                tau += self.terms.h
-                if np.isfinite(tau).all():
+                if self._solved_torque(x, qd, tau):
                     status = ControlStatus.SOLVED
-                    self.qdd_prev[:] = qdd0
-                    self.tau_qp[:] = tau
-                    np.multiply(qdd0, self.dt, out=self.qd_next_qp)
-                    self.qd_next_qp += qd
                     self._binding_rows()
                 else:
                     status = ControlStatus.FALLBACK_NAN
@@ -401,6 +407,25 @@ class ArmController:
         self.last_status = status
         self.last_compute_s = (time.perf_counter_ns() - t0) * 1e-9
         return status
+
+    def _solved_torque(self, x: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> bool:
+        """τ = M q̈_0 + h from the solution into `tau`; if finite, also `qdd_prev`, `tau_qp`
+        and `qd_next_qp` = q̇ + Δt q̈_0. Returns whether τ is finite."""
+        terms = self.terms
+        if self.qp.compiled:
+            return qp_kernel.solved_torque(
+                terms.M, terms.h, x, qd, self.dt, tau, self.qdd_prev, self.tau_qp, self.qd_next_qp
+            )
+        qdd0 = x[:NV]
+        np.dot(terms.M, qdd0, out=tau)
+        tau += terms.h
+        if not np.isfinite(tau).all():
+            return False
+        self.qdd_prev[:] = qdd0
+        self.tau_qp[:] = tau
+        np.multiply(qdd0, self.dt, out=self.qd_next_qp)
+        self.qd_next_qp += qd
+        return True
 
     def _binding_rows(self) -> None:
         """`held_back` / `impact_limited` from the duals of the active distance rows (a

@@ -360,3 +360,23 @@ def guard_values(
         tau[i] = min(max(tau[i], lt), ht)
         tau_cmd_prev[i] = tau[i] - g[i]
     return changed
+
+
+@njit(cache=True, nogil=True)
+def solved_torque(M, h, x, qd, dt, tau, qdd_prev, tau_qp, qd_next):
+    """`ArmController._solved_torque`: τ = M q̈_0 + h (q̈_0 = x[:7]); if every entry is
+    finite, also q̈_prev = q̈_0, τ_qp = τ, q̇_next = q̇ + Δt q̈_0. Returns whether it is."""
+    finite = True
+    for i in range(NV):
+        s = h[i]
+        for j in range(NV):
+            s += M[i, j] * x[j]
+        tau[i] = s
+        if not np.isfinite(s):
+            finite = False
+    if finite:
+        for i in range(NV):
+            qdd_prev[i] = x[i]
+            tau_qp[i] = tau[i]
+            qd_next[i] = qd[i] + dt * x[i]
+    return finite
