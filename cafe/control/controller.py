@@ -271,10 +271,12 @@ class ArmController:
         as obstacles in the same tick. False (nothing updated) for non-finite input."""
         if not (np.isfinite(q).all() and np.isfinite(qd).all()):
             return False
-        self.terms.update(q, qd)
-        self.capsules.update(self.terms.data, qd)
+        # Own copies first: the compiled kernels then always see the same array types (a
+        # read-only or float32 caller array would compile a new variant inside a tick).
         self._obs_q[:] = q
         self._obs_qd[:] = qd
+        self.terms.update(self._obs_q, self._obs_qd)
+        self.capsules.update(self.terms.data, self._obs_qd)
         self._observed = True
         return True
 
