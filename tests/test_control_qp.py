@@ -411,3 +411,26 @@ def test_solved_torque_compiled_matches_numpy(ctl, bad):
         np.testing.assert_allclose(out[True][4], qd + ctl.dt * x[:NV], atol=1e-15)
     else:
         np.testing.assert_array_equal(out[True][2], np.ones(NV))  # untouched
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_binding_rows_compiled_matches_numpy(ctl, seed):
+    """held_back / impact_limited from the duals: compiled and numpy agree, for random
+    duals (some binding, some not) and random active slots, the table slot included."""
+    rng = np.random.default_rng(seed)
+    dist, qp = ctl.distances, ctl.qp
+    for _ in range(50):
+        ctl.solver.y[:] = 0.0
+        ys = ctl.solver.y[qp.r_dist]
+        ys[:] = rng.choice([0.0, -1e-7, -1e-3, 1e-3], size=ys.size)
+        ctl.solver.y[qp.r_dist] = ys
+        dist.active[:] = rng.random(dist.active.size) < 0.5
+        flags = {}
+        for compiled in (True, False):
+            qp.compiled = compiled
+            ctl.held_back = ctl.impact_limited = False
+            ctl._binding_rows()
+            flags[compiled] = (ctl.held_back, ctl.impact_limited)
+        qp.compiled = True
+        assert flags[True] == flags[False]
+    dist.active[:] = False

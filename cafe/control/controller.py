@@ -233,13 +233,16 @@ class ArmController:
         self._observed = False
         tau, cmd = self.terms.h.copy(), self.terms.h - self.terms.g
         self.guard.apply(self.terms, self._obs_q, self._obs_qd, tau, cmd)
+        dist = self.distances
         if self.qp.compiled:
+            qp_kernel.binding_rows(
+                self.solver.y, self.qp.r_dist.start, self.qp.N, self.qp.C, dist.active, 0
+            )
             z = np.zeros(NV)
             qp_kernel.solved_torque(
                 self.terms.M, self.terms.h, np.zeros(self.qp.n), self._obs_qd, self.dt,
                 tau, z, z.copy(), z.copy(),
             )  # fmt: skip
-        dist = self.distances
         if dist.collision_enabled:
             dist._pairs(self.capsules, Obstacles.join(self.capsules, self.static_obstacles))
             dist.clear()
@@ -433,6 +436,13 @@ class ArmController:
         """`held_back` / `impact_limited` from the duals of the active distance rows (a
         binding lower bound has a negative multiplier in OSQP's convention)."""
         dist = self.distances
+        if self.qp.compiled:
+            code = qp_kernel.binding_rows(
+                self.solver.y, self.qp.r_dist.start, self.qp.N, self.qp.C, dist.active, dist.pairs
+            )
+            self.held_back = bool(code & 1)
+            self.impact_limited = bool(code & 2)
+            return
         if not dist.active.any():
             return
         y = self.solver.y[self.qp.r_dist].reshape(self.qp.N, self.qp.C)

@@ -380,3 +380,18 @@ def solved_torque(M, h, x, qd, dt, tau, qdd_prev, tau_qp, qd_next):
             tau_qp[i] = tau[i]
             qd_next[i] = qd[i] + dt * x[i]
     return finite
+
+
+@njit(cache=True, nogil=True)
+def binding_rows(y, r0, N, C, active, pairs):
+    """`ArmController._binding_rows`: bit 0 = a collision-pair row binds (a negative dual
+    on an active slot < `pairs` at any step), bit 1 = the table slot (`pairs`) binds."""
+    code = 0
+    for c in range(min(C, active.shape[0])):
+        if not active[c]:
+            continue
+        for k in range(N):
+            if y[r0 + C * k + c] < -1e-6:
+                code |= 1 if c < pairs else 2
+                break
+    return code
