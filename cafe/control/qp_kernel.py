@@ -195,12 +195,15 @@ def build_values(
             lo[na + rp] = v_lo - qd[i]
             hi[na + rp] = v_hi - qd[i]
     # ---- torque rows (`_rows_torque`): M into the torque and rate rows, bounds
+    # (M indexed by row and column: `M.ravel()` copies a non-contiguous view, once per
+    # entry, which cost more than the rest of this kernel together.)
     for p in range(Ax_M_pos.shape[0]):
         src = Ax_M_src[p]
         if src < NV * NV:
-            Ax[Ax_M_pos[p]] = M.ravel()[src]
+            Ax[Ax_M_pos[p]] = M[src // NV, src % NV]
         else:
-            Ax[Ax_M_pos[p]] = -M.ravel()[src - NV * NV]
+            src -= NV * NV
+            Ax[Ax_M_pos[p]] = -M[src // NV, src % NV]
     rt = 2 * na
     for i in range(NV):
         tb = tau_bound[i]
