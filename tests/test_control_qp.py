@@ -348,7 +348,8 @@ def test_compiled_impedance_matches_numpy(ctl, seed):
         for compiled in (True, False):
             imp.compiled = compiled
             imp.update(ctl.terms, p_t, R_t, twist)
-            out.append([a.copy() for a in (imp.B, imp.D, imp.F, imp.Ks, imp.Ds, imp.F_clipped)])
+            arrays = (imp.e, imp.e_rate, imp.B, imp.D, imp.F, imp.Ks, imp.Ds, imp.F_clipped)
+            out.append([a.copy() for a in arrays])
         for got, ref in zip(*out, strict=True):
             np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-10)
     assert imp.scale.min() < 1.0  # the far target was clipped

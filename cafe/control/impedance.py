@@ -87,6 +87,7 @@ class ImpedanceModel:
         self.F_clipped = np.zeros(6)
         """diag(scale) F [N | Nm]."""
         self._tmp6 = np.zeros((6, 6))
+        self._p_target = np.zeros(3)
         self._tmp67 = np.zeros((6, 7))
         self._k_diag = k.astype(float).copy()
         self.compiled = qp_kernel.AVAILABLE
@@ -101,16 +102,20 @@ class ImpedanceModel:
     ):
         """Errors, Λ_d⁻¹, damping and the clipped wrench at the state stored in `terms`;
         `twist_target` [m/s | rad/s] (world axes) is fed forward (None: a still target)."""
-        if twist_target is None:
-            self.twist_target[:] = 0.0
-        else:
-            self.twist_target[:] = twist_target
-        np.subtract(terms.v_world_ee, self.twist_target, out=self.e_rate)
         e = self.e
-        np.subtract(terms.p_world_ee, p_world_target, out=e[:3])
         e[3:] = pin.log3(terms.R_world_ee @ R_world_target.T)
         if self.compiled:
+            if twist_target is None:
+                self.twist_target[:] = 0.0
+            else:
+                self.twist_target[:] = twist_target
+            p_t = self._p_target
+            p_t[:] = p_world_target  # an owned float64 copy: one compiled signature
             qp_kernel.impedance_values(
+                terms.v_world_ee,
+                self.twist_target,
+                terms.p_world_ee,
+                p_t,
                 terms.J_world_ee,
                 terms.M_inv,
                 self._kk,
@@ -131,6 +136,12 @@ class ImpedanceModel:
                 self.F_clipped,
             )
             return
+        if twist_target is None:
+            self.twist_target[:] = 0.0
+        else:
+            self.twist_target[:] = twist_target
+        np.subtract(terms.v_world_ee, self.twist_target, out=self.e_rate)
+        np.subtract(terms.p_world_ee, p_world_target, out=e[:3])
         # B = J M⁻¹ J^T
         np.dot(terms.J_world_ee, terms.M_inv, out=self._tmp67)
         np.dot(self._tmp67, terms.J_world_ee.T, out=self.B)

@@ -254,6 +254,10 @@ def build_values(
 
 @njit(cache=True, nogil=True)
 def impedance_values(
+    v_ee,
+    twist_target,
+    p_ee,
+    p_target,
     J,
     M_inv,
     kk,
@@ -273,9 +277,14 @@ def impedance_values(
     Ds,
     F_clipped,
 ):
-    """`ImpedanceModel.update` after the pose error `e` and the error rate `e_rate` are set:
+    """`ImpedanceModel.update` after the rotation error e[3:] is set: the position error
+    e[:3] = p_ee − p_target, the error rate ė = v_ee − ẋ_t (`twist_target`),
     B = J M⁻¹ Jᵀ (block-diagonal when `decoupled`), D = 2ζ K^½ S^-½ K^½ (S = K^½ B K^½,
     eigenvalues floored), F = K e + D ė clipped per part (same formulas as numpy there)."""
+    for i in range(3):
+        e[i] = p_ee[i] - p_target[i]
+    for i in range(6):
+        e_rate[i] = v_ee[i] - twist_target[i]
     T = J @ M_inv
     B[:, :] = T @ J.T
     B[:, :] = 0.5 * (B + B.T)
