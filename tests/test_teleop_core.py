@@ -242,3 +242,23 @@ def test_core_keeps_the_arms_apart_and_says_so(robot, cfg):
     assert held > 0, "the across-the-body target never engaged the collision rows"
     # Soft rows solved to OSQP's tolerance: a few mm inside the margin at most.
     assert closest > margin - 0.005, f"arms came within {closest * 1e3:.1f} mm"
+
+
+def test_the_tick_s_tcp_poses_are_forward_kinematics_of_the_measured_state(robot, cfg):
+    """The core takes the measured TCP poses from the controllers' observation (one
+    pinocchio pass per arm per tick): they equal plain forward kinematics of the state it
+    was given, for both arms and moving arms, to 1e-12."""
+    sim = LockStep(robot, cfg=control_cfg(cfg))
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        sim.target[side] = pin.SE3(
+            sim.home[side].rotation, sim.home[side].translation + [0.1, 0.1 * sign, 0.05]
+        )
+    for _ in range(100):
+        state = robot.read_state()
+        run_tick(sim.core, robot, sim.core.ticks * sim.core.period, sim.target)
+        for side in ARMS:
+            fk = sim.core.kin.tcp_pose(side, state.arms[side].q)
+            T = sim.core.kin.T_world_ee[side]
+            np.testing.assert_allclose(T.translation, fk.translation, atol=1e-12)
+            np.testing.assert_allclose(T.rotation, fk.rotation, atol=1e-12)
+    assert np.linalg.norm(robot.read_state().arms["left"].qd) > 1e-3  # it moved

@@ -44,15 +44,31 @@ class BimanualController:
         for s, c in self.arms.items():
             c.reset(q[s])
 
+    def observe(self, states) -> dict[str, bool]:
+        """Model terms and capsules of both arms at the measured `states` (one pinocchio
+        pass per arm per tick); per arm, whether its state was finite (else nothing was
+        updated). After it, `tcp(side)` is that arm's measured TCP pose."""
+        return {s: c.observe(states[s].q, states[s].qd) for s, c in self.arms.items()}
+
+    def tcp(self, side: str) -> tuple[np.ndarray, np.ndarray]:
+        """(p [m], R) of `side`'s TCP in the world frame at the last observed state (the
+        controller's own arrays: read, do not keep)."""
+        t = self.arms[side].terms
+        return t.p_world_ee, t.R_world_ee
+
     def compute(
         self,
         states,
         targets: dict[str, pin.SE3],
         taus: dict[str, np.ndarray],
         twists: dict[str, np.ndarray | None] | None = None,
+        observed: dict[str, bool] | None = None,
     ) -> dict[str, ControlStatus]:
-        """One tick of both arms; writes `taus[side]` [Nm], returns the statuses."""
-        observed = {s: c.observe(states[s].q, states[s].qd) for s, c in self.arms.items()}
+        """One tick of both arms; writes `taus[side]` [Nm], returns the statuses.
+        `observed`: what `observe(states)` returned, if the caller ran it this tick on
+        these very states (else it runs here)."""
+        if observed is None:
+            observed = self.observe(states)
         out = {}
         for s, c in self.arms.items():
             obstacles = self._obstacles[s]

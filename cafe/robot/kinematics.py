@@ -2,8 +2,10 @@
 
 One forward-kinematics pass per tick (`update(state)`): the teleoperation core hands the
 result to the watchdog hold, the `state` message, the anchors and the status line, so
-nothing else in cafe keeps a private Panda model for it. (The controller computes its own
-dynamics terms, FK included, in `cafe.control.terms`, because it needs the Jacobians too.)
+nothing else in cafe keeps a private Panda model for it. In the control tick the
+teleoperation core takes the TCP poses from the controllers' own observation instead (one
+pinocchio pass per arm: `cafe.control.terms` needs the Jacobians and dynamics anyway) and
+writes them into `T_world_ee`; `update` serves everything outside the tick.
 """
 
 from __future__ import annotations

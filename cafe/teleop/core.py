@@ -135,7 +135,16 @@ class TeleopCore:
 
         Returns the command to write (an object owned by the core, updated in place).
         """
-        T_world_ee = self.kin.update(state)
+        # One pinocchio pass per arm: the controllers' observation also gives the measured
+        # TCP pose the watchdog hold, `state`, anchors and status line use.
+        observed = self.control.observe(state.arms)
+        T_world_ee = self.kin.T_world_ee
+        for side in ARMS:
+            if observed[side]:
+                p, R = self.control.tcp(side)
+                T_world_ee[side] = pin.SE3(R, p)  # a copy
+            else:  # a non-finite state: what FK makes of it (the controllers hold)
+                T_world_ee[side] = self.kin.tcp_pose(side, state.arms[side].q)
         self._record(state, now)
         watchdog = self.watchdog
         period = self.period
@@ -150,7 +159,9 @@ class TeleopCore:
             # Held (watchdog/idle) targets go through the controller too, so the other arm
             # keeps avoiding this one.
             chosen[side] = self.retargeters[side].target if targets is None else targets[side]
-        self.statuses.update(self.control.compute(state.arms, chosen, self._taus))
+        self.statuses.update(
+            self.control.compute(state.arms, chosen, self._taus, observed=observed)
+        )
         for side in ARMS:
             ret = self.retargeters[side]
             self.command.arms[side].gripper_closed = ret.gripper_closed
