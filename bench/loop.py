@@ -19,6 +19,7 @@ outcome, applied to the loop thread as `cafe serve` does, is reported).
 
     python bench/loop.py --duration 60 --json bench/results/loop.json
     python bench/loop.py --duration 60 --load 1 --realtime
+    python bench/loop.py --duration 60 --rate-hz 1000     # the 1 kHz mode
 """
 
 from __future__ import annotations
@@ -289,6 +290,9 @@ def main(argv=None) -> int:
         help="run N CPU-burning competitor processes beside the service (default 0)",
     )
     parser.add_argument(
+        "--rate-hz", type=float, default=None, help="control.rate_hz (e.g. 1000: the 1 kHz mode)"
+    )
+    parser.add_argument(
         "--realtime", action="store_true", help="service.realtime: true (SCHED_FIFO, mlockall)"
     )
     args = parser.parse_args(argv)
@@ -303,6 +307,8 @@ def main(argv=None) -> int:
     data["network"].update(pose_port=0, controller_port=0, zmq_pub="tcp://127.0.0.1:*")
     if args.realtime:
         data["service"]["realtime"] = True
+    if args.rate_hz is not None:
+        data["control"]["rate_hz"] = args.rate_hz
     cfg = config_from_dict(data, "bench")
 
     import uvloop
