@@ -331,6 +331,12 @@ class ControlConfig(Strict):
     the closed loop: the problem is re-solved, warm-started, every tick)."""
     max_iter: Annotated[int, Field(ge=10, le=100000)] = 400
     """OSQP iteration limit per solve (reaching it is a fallback)."""
+    osqp_scaling: Annotated[int, Field(ge=0, le=100)] = 5
+    """OSQP's Ruiz equilibration passes (its `scaling`), redone on every matrix update, i.e.
+    every tick. 5 instead of OSQP's 10: the same QP sequence (bench/solver.py's closed
+    loop, every setting solving the same data in one process) costs 79/205/321 µs p50/p95/
+    p99 per arm against 114/209/353, with as many unsolved ticks; 3 passes cost more
+    iterations than they save (p99 407 µs). 0 does not converge (docs/control.md)."""
     gripper_open_width: PosFloat = 0.08
     """Finger opening commanded when the gripper is open [m]."""
     velocity_margin: Annotated[float, Field(ge=0, lt=0.5)] = 0.1

@@ -194,6 +194,7 @@ class ArmController:
             eps_abs=cc.eps_abs,
             eps_rel=cc.eps_rel,
             max_iter=cc.max_iter,
+            scaling=cc.osqp_scaling,
         )
 
         # Statistics.

@@ -39,6 +39,7 @@ class QPSolver:
         check_termination: int = 5,
         rho: float = 0.1,
         adaptive_rho_interval: int = 25,
+        scaling: int = 5,
     ) -> None:
         self.qp = qp
         self.settings = dict(
@@ -53,6 +54,7 @@ class QPSolver:
             rho=float(rho),
             adaptive_rho=1,  # iteration-based: deterministic, unlike the time-based mode
             adaptive_rho_interval=int(adaptive_rho_interval),
+            scaling=int(scaling),  # Ruiz passes, redone on every update (`control.osqp_scaling`)
         )
         self._osqp = osqp.OSQP()
         try:
