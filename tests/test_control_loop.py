@@ -58,7 +58,7 @@ async def test_other_tasks_run_while_the_control_task_waits():
 
     # spin_window = the whole period: the task never sleeps, so the bystander runs only
     # if the spin itself yields to the event loop.
-    task = ControlTask(tick, 500.0, stats, spin_window=1.0 / 500.0, precise_timer=False)
+    task = ControlTask(tick, 500.0, stats, spin_window=1.0 / 500.0)
     bystander = asyncio.ensure_future(other())
     await asyncio.sleep(0)  # let the bystander start
     served["n"] = 0
@@ -109,11 +109,14 @@ async def test_the_deadline_timer_never_wakes_early_and_lets_the_loop_run():
     assert served["n"] > 20
 
 
-async def test_the_control_task_uses_the_precise_timer_on_linux():
+async def test_the_control_task_uses_the_precise_timer_when_asked():
     stats = LoopStats()
-    task = ControlTask(lambda: None, 500.0, stats)
+    task = ControlTask(lambda: None, 500.0, stats, precise_timer=True)
     await run_for(task, 20)
     expected = "timerfd" if DeadlineTimer.open_possible() else "asyncio"
     assert task.timer_kind == expected
+    spin = ControlTask(lambda: None, 500.0, LoopStats())  # the default: spin
+    await run_for(spin, 5)
+    assert spin.timer_kind == "asyncio"
     # Deadlines still hold: a tick never starts before its deadline.
     assert stats.lateness_us.percentile(0) >= 0.0

@@ -87,11 +87,12 @@ async def _serve(
     rt = apply_realtime(cfg.service.realtime, cfg.service.rt_priority, cfg.service.cpu)
     print_banner(service, demo)
     print(f"  realtime        {rt.line()}", flush=True)
-    wake = (
-        "timerfd (µs wake-ups, no spinning between ticks)"
-        if DeadlineTimer.open_possible()
-        else "asyncio timers (ms resolution: the loop spins up to 1.5 ms before each tick)"
-    )
+    if cfg.service.tick_wait == "spin":
+        wake = "spin (service.tick_wait: one core busy, lowest lateness)"
+    elif DeadlineTimer.open_possible():
+        wake = "sleep on a timerfd (service.tick_wait: µs wake-ups, ~70 % of a core)"
+    else:
+        wake = "sleep on asyncio timers (service.tick_wait: no timerfd here, ms wake-ups)"
     print(f"  tick wake-up    {wake}", flush=True)
     if view_proc is not None:
         print(f"  operator view   {view_proc.url}  (perception process, pid {view_proc.pid})")

@@ -1,10 +1,11 @@
 """The 500 Hz control task: absolute deadlines, a bounded spin, counted missed ticks.
 
 Timing model. Tick k is due at `t0 + k·T`. The task sleeps on the event loop until
-`timer_lead` (150 µs) before the deadline on a Linux timerfd (`deadline_timer`, µs
-precision), or, without one, until `spin_window` before it on asyncio's timers (libuv
-timers have millisecond resolution: the task then spends up to 1.5 ms of every period
-spinning, i.e. a whole core), then yields
+`spin_window` before it on asyncio's timers (libuv timers have millisecond resolution:
+the task then spends up to 1.5 ms of every period spinning, i.e. a whole core), or, with
+`precise_timer` (`service.tick_wait: sleep`), until `timer_lead` (150 µs) before it on a
+Linux timerfd (`deadline_timer`, µs precision: ~70 % of a core, but each tick then starts
+on a CPU that was idle, which made ticks later and slower on this project's VMs), then yields
 with `asyncio.sleep(0)` until `hard_spin` (200 µs) before it — the event loop keeps
 serving datagrams and the publisher while it waits, so the spin never starves the other
 tasks — and busy-waits the last 200 µs, so that no callback starting just before the
@@ -77,7 +78,7 @@ class ControlTask:
         spin_window: float = 0.0015,
         hard_spin: float = 0.0002,
         timer_lead: float = 0.00015,
-        precise_timer: bool = True,
+        precise_timer: bool = False,
         clock: Callable[[], float] = time.perf_counter,
         after_tick: Callable[[], None] | None = None,
     ) -> None:

@@ -79,7 +79,12 @@ class Service:
         recorder in the perception process starts/saves an episode on each (issue #15)."""
         self.stats = LoopStats()
         self.control = ControlTask(
-            self._tick, cfg.control.rate_hz, self.stats, clock=clock, after_tick=self._after_tick
+            self._tick,
+            cfg.control.rate_hz,
+            self.stats,
+            clock=clock,
+            after_tick=self._after_tick,
+            precise_timer=cfg.service.tick_wait == "sleep",
         )
         self.topics: list[tuple[str, MessageBuilder]] = [
             (TOPIC_ANCHORS, self.core.anchors_message),
