@@ -125,13 +125,14 @@ class Load:
 # ----------------------------------------------------------------------------- service
 async def run_service(cfg, duration: float, warmup: float, load: Load | None = None) -> dict:
     from cafe import ARMS
-    from cafe.service.realtime import apply_realtime
+    from cafe.service.realtime import RtStatus, apply_realtime
     from cafe.service.service import Service
 
     service = Service(cfg, print_status=False)
     await service.startup()
     # As `cafe serve` does: on the loop thread, after start-up.
     rt = apply_realtime(cfg.service.realtime, cfg.service.rt_priority, cfg.service.cpu)
+    tick_wait = service.choose_tick_wait(rt.scheduler.status is RtStatus.APPLIED)
     parent, child = mp.get_context("spawn").Pipe()
     proc = mp.get_context("spawn").Process(
         target=operator_main,
@@ -228,6 +229,7 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
         "sent": {"poses": op.get("sent_poses"), "controller": op.get("sent_controller")},
         "load": {"processes": len(load_cpu), "cpu_percent_each": load_cpu},
         "realtime": {"line": rt.line(), **rt.as_dict()},
+        "tick_wait": tick_wait,
     }
 
 
@@ -259,6 +261,8 @@ def print_table(r: dict) -> None:
         print("  load: none (no competitor processes)")
     if "realtime" in r:
         print(f"  realtime: {r['realtime']['line']}")
+    if "tick_wait" in r:
+        print(f"  tick wait: {r['tick_wait']}")
     print(f"  {'':<34} {'p50':>9} {'p99':>9} {'max':>9}")
     row("tick lateness", r["lateness_us"])
     row("control compute, both arms", r["compute_both_arms_us"])

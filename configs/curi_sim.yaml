@@ -120,4 +120,4 @@ service:
   realtime: false                # true: SCHED_FIFO + mlockall where permitted (else one line says why)
   rt_priority: 40                # SCHED_FIFO priority of the loop thread (1-99), below IRQ threads (50)
   cpu: null                      # pin the loop thread to this CPU (null: no pinning)
-  tick_wait: spin                # spin: lowest lateness, one core busy; sleep: timerfd, ~70 % of a core
+  tick_wait: auto                # auto: sleep (timerfd) under SCHED_FIFO, else spin; or spin | sleep

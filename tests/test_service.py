@@ -17,6 +17,7 @@ import pinocchio as pin
 import pytest
 import yaml
 
+from cafe.config import config_from_dict
 from cafe.io.controller import ControllerRaw
 from cafe.retarget.mapping import natural_target
 from tests.service_helpers import loopback_config, running_service
@@ -347,3 +348,26 @@ async def test_first_signal_restores_the_default_action(svc_cfg):
     finally:
         for sig, handler in saved.items():
             signal.signal(sig, handler)
+
+
+@pytest.mark.parametrize(
+    ("setting", "fifo", "expected"),
+    [
+        pytest.param("auto", False, "spin", id="auto-no-priority-spins"),
+        pytest.param("auto", True, "sleep", id="auto-under-sched-fifo-sleeps"),
+        pytest.param("spin", True, "spin", id="spin-stays"),
+        pytest.param("sleep", False, "sleep", id="sleep-stays"),
+    ],
+)
+def test_tick_wait_follows_the_config_and_the_scheduler(svc_cfg, setting, fifo, expected):
+    """`service.tick_wait: auto` sleeps (timerfd) only where SCHED_FIFO took effect: a
+    spinning SCHED_FIFO loop runs into the kernel's RT throttling."""
+    from cafe.service.service import Service
+
+    data = svc_cfg.model_dump(mode="json")
+    data["service"]["tick_wait"] = setting
+    service = Service(config_from_dict(data, "test"), print_status=False)
+    line = service.choose_tick_wait(fifo)
+    assert service.tick_wait == expected
+    assert service.control.precise_timer == (expected == "sleep")
+    assert line.startswith(expected)

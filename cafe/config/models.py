@@ -488,14 +488,16 @@ class ServiceConfig(Strict):
     cpu: Annotated[int, Field(ge=0)] | None = None
     """Pin the loop thread to this CPU (checked against `os.sched_getaffinity`); null =
     no pinning. Applies whether or not `realtime` is on."""
-    tick_wait: Literal["spin", "sleep"] = "spin"
+    tick_wait: Literal["auto", "spin", "sleep"] = "auto"
     """How the control task waits for a deadline. "spin": sleep on the event loop's
     millisecond timers until 1.5 ms before it, then yield-spin (the loop serves datagrams
-    and publishing meanwhile) and busy-wait the last 200 µs: the service keeps one core
-    busy and its ticks hot (bench/loop.py, idle Xeon: lateness p99 246 µs, compute p50
-    389 µs). "sleep": sleep on a Linux timerfd until 150 µs before it (µs wake-ups; asyncio
-    timers where there is none): the service uses ~70 % of a core, but every tick starts
-    from a descheduled CPU (same run: lateness p99 1.1 ms, compute p50 450 µs)."""
+    and publishing meanwhile) and busy-wait the last 200 µs: one core stays busy and each
+    tick starts hot. "sleep": sleep on a Linux timerfd until 150 µs before it (µs
+    wake-ups; asyncio timers where there is none). "auto" (default): "sleep" when
+    SCHED_FIFO took effect (`realtime`: a spinning SCHED_FIFO thread runs into the
+    kernel's RT throttling, 50 ms stopped every second, while a sleeping one preempts
+    everything the moment it wakes), else "spin" (without priority a sleeping loop wakes
+    late on a busy or virtual CPU). Numbers: docs/configuration.md."""
 
 
 class CafeConfig(Strict):

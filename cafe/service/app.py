@@ -13,8 +13,7 @@ import sys
 from cafe.config import CafeConfig
 from cafe.config.network import check_network
 from cafe.errors import ConfigError
-from cafe.service.deadline_timer import DeadlineTimer
-from cafe.service.realtime import apply_realtime, validate_cpu
+from cafe.service.realtime import RtStatus, apply_realtime, validate_cpu
 
 
 def _abort_startup(service) -> None:
@@ -87,13 +86,8 @@ async def _serve(
     rt = apply_realtime(cfg.service.realtime, cfg.service.rt_priority, cfg.service.cpu)
     print_banner(service, demo)
     print(f"  realtime        {rt.line()}", flush=True)
-    if cfg.service.tick_wait == "spin":
-        wake = "spin (service.tick_wait: one core busy, lowest lateness)"
-    elif DeadlineTimer.open_possible():
-        wake = "sleep on a timerfd (service.tick_wait: µs wake-ups, ~70 % of a core)"
-    else:
-        wake = "sleep on asyncio timers (service.tick_wait: no timerfd here, ms wake-ups)"
-    print(f"  tick wake-up    {wake}", flush=True)
+    wake = service.choose_tick_wait(rt.scheduler.status is RtStatus.APPLIED)
+    print(f"  tick wait       {wake}", flush=True)
     if view_proc is not None:
         print(f"  operator view   {view_proc.url}  (perception process, pid {view_proc.pid})")
     if demo:

@@ -93,7 +93,8 @@ class ControlTask:
         self.timer_lead = timer_lead
         """How long before a deadline the timerfd wakes the task [s] (its wake-up latency
         and the loop's other callbacks fit in it; the spin covers the rest)."""
-        self._want_timer = precise_timer and clock is time.perf_counter
+        self.precise_timer = precise_timer
+        """Wait on a timerfd (`service.tick_wait: sleep`); read when `run()` starts."""
         self.timer_kind = "asyncio"
         """Which wake-up `run()` uses: "timerfd" (Linux, µs) or "asyncio" (ms)."""
         self._clock = clock
@@ -110,7 +111,8 @@ class ControlTask:
         period = self.period
         stats = self.stats
         self._running = True
-        timer = DeadlineTimer.open() if self._want_timer else None
+        want = self.precise_timer and self._clock is time.perf_counter
+        timer = DeadlineTimer.open() if want else None
         self.timer_kind = "asyncio" if timer is None else "timerfd"
         try:
             await self._run(timer, clock, period, stats)

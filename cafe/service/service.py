@@ -86,6 +86,8 @@ class Service:
             after_tick=self._after_tick,
             precise_timer=cfg.service.tick_wait == "sleep",
         )
+        self.tick_wait = "sleep" if cfg.service.tick_wait == "sleep" else "spin"
+        """How the control task waits ("spin" | "sleep"): `choose_tick_wait` settles "auto"."""
         self.topics: list[tuple[str, MessageBuilder]] = [
             (TOPIC_ANCHORS, self.core.anchors_message),
             (TOPIC_STATE, self._state_message),
@@ -224,6 +226,23 @@ class Service:
     def _after_tick(self) -> None:
         for stream in self.streams:
             stream.new_period()
+
+    def choose_tick_wait(self, fifo: bool) -> str:
+        """Settle `service.tick_wait` once SCHED_FIFO is known (`fifo`: it took effect on
+        the loop thread), before `main_loop`; returns the banner's description."""
+        from cafe.service.deadline_timer import DeadlineTimer
+
+        choice = self.cfg.service.tick_wait
+        if choice == "auto":
+            choice = "sleep" if fifo else "spin"
+        self.tick_wait = choice
+        self.control.precise_timer = choice == "sleep"
+        why = " (auto: SCHED_FIFO)" if self.cfg.service.tick_wait == "auto" and fifo else ""
+        if choice == "spin":
+            return "spin (one core busy, lowest lateness without real-time priority)"
+        if DeadlineTimer.open_possible():
+            return f"sleep on a timerfd{why} (µs wake-ups, no spinning between ticks)"
+        return f"sleep on asyncio timers{why} (no timerfd here: ms wake-ups)"
 
     def hold_arms(self) -> None:
         """Freeze every arm at its measured pose (first step of any shutdown)."""
