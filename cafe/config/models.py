@@ -492,8 +492,9 @@ class ServiceConfig(Strict):
     """How the control task waits for a deadline. "spin": sleep on the event loop's
     millisecond timers until 1.5 ms before it, then yield-spin (the loop serves datagrams
     and publishing meanwhile) and busy-wait the last 200 µs: one core stays busy and each
-    tick starts hot. "sleep": sleep on a Linux timerfd until 150 µs before it (µs
-    wake-ups; asyncio timers where there is none). "auto" (default): "sleep" when
+    tick starts hot. "sleep": sleep on a Linux timerfd until min(0.8 ms, 0.4 period)
+    before it (µs wake-ups; asyncio timers where there is none), then yield and spin:
+    ~80 % of a core. "auto" (default): "sleep" when
     SCHED_FIFO took effect (`realtime`: a spinning SCHED_FIFO thread runs into the
     kernel's RT throttling, 50 ms stopped every second, while a sleeping one preempts
     everything the moment it wakes), else "spin" (without priority a sleeping loop wakes

@@ -241,7 +241,8 @@ class Service:
         if choice == "spin":
             return "spin (one core busy, lowest lateness without real-time priority)"
         if DeadlineTimer.open_possible():
-            return f"sleep on a timerfd{why} (µs wake-ups, no spinning between ticks)"
+            lead = self.control.timer_lead * 1e3
+            return f"sleep on a timerfd{why} until {lead:.1f} ms before each tick, then spin"
         return f"sleep on asyncio timers{why} (no timerfd here: ms wake-ups)"
 
     def hold_arms(self) -> None:
