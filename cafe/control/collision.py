@@ -97,7 +97,7 @@ class ArmCapsules:
         self._skew = np.zeros((m, 3, 3))
         self.model = model
         self.compiled = qp_kernel.AVAILABLE
-        """`update` runs `collision_kernel.capsule_ends` after the placement copies."""
+        """`update` runs `collision_kernel.capsule_ends_views` on pinocchio's memory."""
 
     @property
     def a(self) -> np.ndarray:
@@ -119,22 +119,10 @@ class ArmCapsules:
                 oMi, Jw = self._views
                 collision_kernel.capsule_ends_views(oMi, Jw, qd, self._parent_local, self._out)
                 return
+        # numpy: the reference, and the path where pinocchio's memory is not one vector
         H, oMi = self._H, data.oMi
         for i, j in enumerate(self._joints):
             H[i] = oMi[j].homogeneous  # one copy per joint instead of two
-        if self.compiled:
-            collision_kernel.capsule_ends(
-                H,
-                self._slot,
-                self._local,
-                self._chain,
-                data.J,
-                qd,
-                self.ends,
-                self.ends_jac,
-                self.ends_vel,
-            )
-            return
         sl = self._slot
         np.matmul(self._R[sl], self._local[:, :, None], out=self._lever)
         np.add(self._lever[:, :, 0], self._o[sl], out=self.ends)
@@ -339,33 +327,32 @@ class DistanceRows:
             return
         self.clear()
         caps = self.caps
-        if self.collision_enabled and obstacles is not None and obstacles.radius.size:
-            # Far from everything? Then no pair can have come within the activation
-            # distance since the last computation: skip it (rows inactive).
-            if obstacles is not self._last_obstacles:  # another set: nothing is known
-                self._lower_bound = -np.inf
-                self._last_obstacles = obstacles
-            self._lower_bound -= self._shrink_per_tick
-            if self._lower_bound >= self.activation:
-                self.min_distance = self._lower_bound
-            else:
-                self._pairs(caps, obstacles)
-                self._lower_bound = self.min_distance
+        search, lower = self._search_needed(obstacles)
+        if search:
+            self._pairs(caps, obstacles)
+            self._lower_bound = self.min_distance
+        elif lower < np.inf:
+            self.min_distance = lower
         if self.impact_enabled:
             self._table(caps)
+
+    def _search_needed(self, obstacles: Obstacles | None) -> tuple[bool, float]:
+        """Whether the pair search must run this tick, and the lower bound on the distance
+        it would find (inf: collision rows off or no obstacles). Far from everything, no
+        pair can have come within the activation distance since the last search: skipped
+        (rows inactive)."""
+        if not (self.collision_enabled and obstacles is not None and obstacles.radius.size):
+            return False, np.inf
+        if obstacles is not self._last_obstacles:  # another set: nothing is known
+            self._lower_bound = -np.inf
+            self._last_obstacles = obstacles
+        self._lower_bound -= self._shrink_per_tick
+        return self._lower_bound < self.activation, self._lower_bound
 
     def _update_compiled(self, obstacles: Obstacles | None) -> None:
         """`update` in one `collision_kernel.distance_rows` call (same skip test, slots and
         numbers as the numpy path: `clear`, `_pairs_numpy`, `_table`)."""
-        search = False
-        lower = np.inf
-        if self.collision_enabled and obstacles is not None and obstacles.radius.size:
-            if obstacles is not self._last_obstacles:  # another set: nothing is known
-                self._lower_bound = -np.inf
-                self._last_obstacles = obstacles
-            self._lower_bound -= self._shrink_per_tick
-            lower = self._lower_bound
-            search = lower < self.activation
+        search, lower = self._search_needed(obstacles)
         if search:
             d_min, _, height = self._kernel(obstacles, True, self.impact_enabled)
             self.min_distance = self._lower_bound = d_min

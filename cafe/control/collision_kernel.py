@@ -167,35 +167,10 @@ def pair_rows(
 
 
 @njit(cache=True, nogil=True)
-def capsule_ends(H, slot, local, chain, Jw, qd, ends, ends_jac, ends_vel):
-    """`ArmCapsules.update` after the joint placements `H` (homogeneous, one per joint)
-    are copied: endpoints p = R p_local + o, point Jacobians v − [p]ₓ ω (world axes,
-    masked by `chain`) and velocities J q̇ (same formulas as the numpy path)."""
-    m = slot.shape[0]
-    nv = Jw.shape[1]
-    for e in range(m):
-        Hs = H[slot[e]]
-        for r in range(3):
-            ends[e, r] = (
-                Hs[r, 0] * local[e, 0] + Hs[r, 1] * local[e, 1] + Hs[r, 2] * local[e, 2]
-            ) + Hs[r, 3]
-        px, py, pz = ends[e, 0], ends[e, 1], ends[e, 2]
-        for c in range(nv):
-            wx, wy, wz = Jw[3, c], Jw[4, c], Jw[5, c]
-            mask = chain[e, 0, c]
-            ends_jac[e, 0, c] = (Jw[0, c] - (py * wz - pz * wy)) * mask
-            ends_jac[e, 1, c] = (Jw[1, c] - (pz * wx - px * wz)) * mask
-            ends_jac[e, 2, c] = (Jw[2, c] - (px * wy - py * wx)) * mask
-        for r in range(3):
-            acc = 0.0
-            for c in range(nv):
-                acc += ends_jac[e, r, c] * qd[c]
-            ends_vel[e, r] = acc
-
-
-@njit(cache=True, nogil=True)
 def capsule_ends_views(oMi, Jw, qd, local, out):
-    """`capsule_ends` straight from pinocchio's memory: `oMi` (njoints x 12: R
+    """`ArmCapsules.update` straight from pinocchio's memory: endpoints p = R p_local + o,
+    point Jacobians v − [p]ₓ ω (world axes) and velocities J q̇ (same formulas as the
+    numpy path). `oMi` (njoints x 12: R
     column-major, t, `terms.vector_view`), `Jw` = `data.J` (WORLD), `local` (m x 4: the
     endpoint's parent joint, then its position in that joint's frame). Writes `out`, the
     packed `ArmCapsules` arrays: ends (m x 3), ends_vel (m x 3), ends_jac (m x 3 x 7)."""
