@@ -4,9 +4,8 @@ Timing model. Tick k is due at `t0 + k·T`. The task sleeps on the event loop un
 `spin_window` before it on asyncio's timers (libuv timers have millisecond resolution:
 the task then spends up to 1.5 ms of every period spinning, i.e. a whole core), or, with
 `precise_timer` (`service.tick_wait: sleep`), until `timer_lead` (0.8 ms) before it on a
-Linux timerfd (`deadline_timer`, µs precision: ~80 % of a core; woken earlier, a tick
-started on a CPU that had just been idle, later and slower on this project's VMs), then
-yields
+Linux timerfd (`deadline_timer`, µs precision: ~80 % of a core; woken only 150 µs early,
+a tick often started on a vCPU that had just been idle, later and slower), then yields
 with `asyncio.sleep(0)` until `hard_spin` (200 µs) before it — the event loop keeps
 serving datagrams and the publisher while it waits, so the spin never starves the other
 tasks — and busy-waits the last 200 µs, so that no callback starting just before the
@@ -96,7 +95,7 @@ class ControlTask:
         of an idle (virtual) CPU and the loop's other callbacks fit in it, and the task then
         yields and spins on a CPU that is running again. Default min(0.8 ms, 0.4 period):
         bench/loop.py, idle 2-core Xeon, `tick_wait: sleep`: lateness p99 1.3 ms at a
-        150 µs lead, 0.5 ms at 400 µs, 44-83 µs at 600 µs, 28 µs at 800 µs."""
+        150 µs lead, 0.5 ms at 400 µs, 44-83 µs at 600 µs, 28-229 µs at 800 µs (runs vary)."""
         self.precise_timer = precise_timer
         """Wait on a timerfd (`service.tick_wait: sleep`); read when `run()` starts."""
         self.timer_kind = "asyncio"
