@@ -9,7 +9,6 @@ natural → fine → recovering → natural.
 
 import json
 
-import mujoco
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
@@ -20,6 +19,7 @@ from cafe.record import MODE_LABELS, DatasetRecorder, EpisodeContext, FrameStatu
 from cafe.record import layout as L
 from cafe.record.reader import decode_video, load_episodes_meta, load_info
 from cafe.robot.mujoco_model import EYE_CAMERAS, WRIST_CAMERAS
+from tests.perception_helpers import gl_or_skip
 
 CAMERAS = [*EYE_CAMERAS.values(), *WRIST_CAMERAS.values()]
 SCRIPT = ["natural"] * 4 + ["fine"] * 4 + ["recovering"] * 3 + ["natural"] * 3
@@ -29,15 +29,6 @@ PSNR_MIN_DB = 34.0
 sub-sampled 2x2, so single edge pixels may be far off; measured 38–43 dB here)."""
 MEAN_ABS_MAX = 3.0
 """Mean absolute pixel error per frame and camera [8-bit levels] (measured ≤ 1.6)."""
-
-
-def _gl_or_skip():
-    try:
-        ctx = mujoco.GLContext(16, 16)
-        ctx.make_current()
-        ctx.free()
-    except Exception as exc:  # noqa: BLE001
-        pytest.skip(f"no OpenGL context for headless rendering (MUJOCO_GL egl/osmesa): {exc}")
 
 
 def _psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -69,7 +60,7 @@ def _record_episode(rec, robot, home, task, k0, rendered):
 
 @pytest.fixture(scope="module")
 def dataset(cfg, tmp_path_factory):
-    _gl_or_skip()
+    gl_or_skip()
     from cafe.robot.mujoco_backend import MujocoRobot
 
     robot = MujocoRobot(cfg)

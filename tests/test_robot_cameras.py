@@ -18,20 +18,12 @@ from cafe.robot.mujoco_model import (
     build_spec,
     camera_pose_optical,
 )
-
-
-def _gl_or_skip():
-    try:
-        ctx = mujoco.GLContext(16, 16)
-        ctx.make_current()
-        ctx.free()
-    except Exception as exc:  # noqa: BLE001
-        pytest.skip(f"no OpenGL context for headless rendering (MUJOCO_GL egl/osmesa): {exc}")
+from tests.perception_helpers import gl_or_skip
 
 
 @pytest.fixture(scope="module")
 def robot(cfg):
-    _gl_or_skip()
+    gl_or_skip()
     r = MujocoRobot(cfg)
     r.start()
     yield r
