@@ -32,6 +32,7 @@ from cafe.io.zmq_pub import Publisher
 from cafe.robot.hal import RobotHAL
 from cafe.robot.scene import SceneSource
 from cafe.service.control_loop import ControlTask, LoopStats
+from cafe.service.deadline_timer import DeadlineTimer
 from cafe.service.intake import UdpStream, open_udp_socket
 from cafe.service.messages import state_message
 from cafe.teleop.core import TeleopCore, run_tick
@@ -86,8 +87,6 @@ class Service:
             after_tick=self._after_tick,
             precise_timer=cfg.service.tick_wait == "sleep",
         )
-        self.tick_wait = "sleep" if cfg.service.tick_wait == "sleep" else "spin"
-        """How the control task waits ("spin" | "sleep"): `choose_tick_wait` settles "auto"."""
         self.topics: list[tuple[str, MessageBuilder]] = [
             (TOPIC_ANCHORS, self.core.anchors_message),
             (TOPIC_STATE, self._state_message),
@@ -227,15 +226,17 @@ class Service:
         for stream in self.streams:
             stream.new_period()
 
+    @property
+    def tick_wait(self) -> str:
+        """How the control task waits ("spin" | "sleep"): `choose_tick_wait` settles "auto"."""
+        return "sleep" if self.control.precise_timer else "spin"
+
     def choose_tick_wait(self, fifo: bool) -> str:
         """Settle `service.tick_wait` once SCHED_FIFO is known (`fifo`: it took effect on
         the loop thread), before `main_loop`; returns the banner's description."""
-        from cafe.service.deadline_timer import DeadlineTimer
-
         choice = self.cfg.service.tick_wait
         if choice == "auto":
             choice = "sleep" if fifo else "spin"
-        self.tick_wait = choice
         self.control.precise_timer = choice == "sleep"
         why = " (auto: SCHED_FIFO)" if self.cfg.service.tick_wait == "auto" and fifo else ""
         if choice == "spin":
@@ -243,7 +244,7 @@ class Service:
         if DeadlineTimer.open_possible():
             lead = self.control.timer_lead * 1e3
             return f"sleep on a timerfd{why} until {lead:.1f} ms before each tick, then spin"
-        return f"sleep on asyncio timers{why} (no timerfd here: ms wake-ups)"
+        return f"spin{why} (no timerfd here: asyncio timers wake 1.5 ms early, then spin)"
 
     def hold_arms(self) -> None:
         """Freeze every arm at its measured pose (first step of any shutdown)."""
