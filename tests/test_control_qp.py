@@ -435,3 +435,45 @@ def test_binding_rows_compiled_matches_numpy(ctl, seed):
         qp.compiled = True
         assert flags[True] == flags[False]
     dist.active[:] = False
+
+
+def test_ctrl_c_caught_by_osqp_after_its_last_check_still_reaches_the_process(ctl):
+    """A SIGINT that OSQP's handler takes after its last look at its flag: the solve still
+    reports "solved", but `QPSolver` reads OSQP's flag and hands the signal on."""
+    import ctypes
+    import os
+    import signal
+
+    from osqp import ext_builtin
+
+    lib = ctypes.CDLL(ext_builtin.__file__)
+    solver = ctl.solver
+    core = solver._core
+    real_solve = core.solve
+
+    class LateSigint:
+        """OSQP's solver object, whose solve ends with a SIGINT caught by OSQP's handler."""
+
+        def __getattr__(self, name):
+            return getattr(core, name)
+
+        def solve(self):
+            real_solve()
+            # What OSQP does around a solve, with the signal arriving at its very end.
+            lib.osqp_start_interrupt_listener()
+            os.kill(os.getpid(), signal.SIGINT)
+            lib.osqp_end_interrupt_listener()
+
+    seen = []
+    old = signal.signal(signal.SIGINT, lambda *_: seen.append(True))
+    try:
+        solver._core = LateSigint()
+        status = solver.solve()
+        solver._core = core
+        status_after = solver.solve()  # the next solve resets OSQP's flag: no second signal
+    finally:
+        solver._core = core
+        signal.signal(signal.SIGINT, old)
+    assert status == int(osqp_status("OSQP_SOLVED"))
+    assert status_after == int(osqp_status("OSQP_SOLVED"))
+    assert seen == [True]

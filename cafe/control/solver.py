@@ -8,6 +8,7 @@ the GIL, a thread pool buys nothing, so the service solves on the loop thread.
 
 from __future__ import annotations
 
+import ctypes
 import signal
 
 import numpy as np
@@ -15,6 +16,23 @@ import osqp
 
 from cafe.control.errors import ControlSetupError
 from cafe.control.qp import MpcQP
+
+
+def _interrupt_probe():
+    """OSQP's own `osqp_is_interrupted()` (its SIGINT flag, reset when each solve starts),
+    or None where the extension does not export it."""
+    try:
+        from osqp import ext_builtin
+
+        fn = ctypes.CDLL(ext_builtin.__file__).osqp_is_interrupted
+    except (ImportError, OSError, AttributeError):  # pragma: no cover - other OSQP builds
+        return None
+    fn.restype = ctypes.c_int
+    fn.argtypes = []
+    return fn
+
+
+_osqp_interrupted = _interrupt_probe()
 
 OSQP_SOLVED = int(osqp.SolverStatus.OSQP_SOLVED)
 OSQP_TIME_LIMIT_REACHED = int(osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED)
@@ -92,10 +110,13 @@ class QPSolver:
             info, sol = core.info, core.solution
             x, y = sol.x, sol.y
         self.status = int(info.status_val)
-        if self.status == OSQP_SIGINT:
+        if self.status == OSQP_SIGINT or (_osqp_interrupted is not None and _osqp_interrupted()):
             # OSQP catches SIGINT during a solve (its own handler, restored afterwards) and
             # only stops the solve: hand the signal on to the process (e.g. the service's
-            # shutdown handler), which would otherwise never see this Ctrl-C.
+            # shutdown handler), which would otherwise never see this Ctrl-C. A SIGINT that
+            # lands after OSQP's last check of its flag leaves the status "solved" but the
+            # flag set: without the probe that Ctrl-C was lost and the service never
+            # stopped (seen once in the suite: `cafe serve` ignored SIGINT for 30 s).
             signal.raise_signal(signal.SIGINT)
         self.iterations = int(info.iter)
         self.solve_time_s = float(info.solve_time)
