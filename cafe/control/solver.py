@@ -39,6 +39,16 @@ OSQP_TIME_LIMIT_REACHED = int(osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED)
 OSQP_SIGINT = int(osqp.SolverStatus.OSQP_SIGINT)
 
 
+ALPHA = 1.8
+"""OSQP's over-relaxation (its default 1.6). With `CHECK_DUALGAP` off, 1.8 keeps the
+unreachable lock-step scenarios' arms farther apart (docs/control.md, "OSQP settings")."""
+CHECK_DUALGAP = False
+"""OSQP 1.x's duality-gap termination test, on top of the primal and dual residuals (on by
+default, new in OSQP 1.0). Off, the replayed closed-loop QPs need 25 / 40 iterations p95 /
+p99 instead of 30 / 70 (`bench/osqp_sweep.py`): the residual tests at `eps_abs` /
+`eps_rel` are what bound the constraint error, the gap test only the cost."""
+
+
 class QPSolver:
     """Owns the OSQP workspace of one `MpcQP`.
 
@@ -58,6 +68,8 @@ class QPSolver:
         rho: float = 0.1,
         adaptive_rho_interval: int = 25,
         scaling: int = 5,
+        alpha: float = ALPHA,
+        check_dualgap: bool = CHECK_DUALGAP,
     ) -> None:
         self.qp = qp
         self.settings = dict(
@@ -73,6 +85,8 @@ class QPSolver:
             adaptive_rho=1,  # iteration-based: deterministic, unlike the time-based mode
             adaptive_rho_interval=int(adaptive_rho_interval),
             scaling=int(scaling),  # Ruiz passes, redone on every update (`control.osqp_scaling`)
+            alpha=float(alpha),
+            check_dualgap=int(bool(check_dualgap)),
         )
         self._osqp = osqp.OSQP()
         try:
