@@ -3,8 +3,10 @@
 import os
 import sys
 
+from cafe.perception.priority import lower_priority  # light: imports only `os`
+
 if "--nice" in sys.argv:  # as early as possible: imports and model building are CPU work
-    os.nice(int(sys.argv[sys.argv.index("--nice") + 1]))
+    lower_priority(int(sys.argv[sys.argv.index("--nice") + 1]))
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must precede `import mujoco`
 
 from cafe.perception.main import main  # noqa: E402

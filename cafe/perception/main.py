@@ -20,6 +20,7 @@ import sys
 
 from cafe.config import CafeConfig, load_config
 from cafe.errors import CafeError, ConfigError
+from cafe.perception.priority import lower_priority
 from cafe.perception.process import PerceptionProcess
 from cafe.perception.sources import CameraSource, MujocoRenderSource
 
@@ -147,8 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(message)s", stream=sys.stderr)
     try:
         cfg = load_config(args.config)
-        if args.nice is None and cfg.vis.stream.nice:
-            os.nice(cfg.vis.stream.nice)  # before any thread exists: threads inherit it
+        if args.nice is None:
+            lower_priority(cfg.vis.stream.nice)  # before any thread exists: threads inherit it
         _avoid_cpu(getattr(cfg.service, "cpu", None))
         record = None
         if args.record:
