@@ -18,7 +18,8 @@ def probe():
     seen["policy"] = os.sched_getscheduler(0)
     seen["nice"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
 t = threading.Thread(target=probe); t.start(); t.join()
-print("|".join(done).replace(" ", "") or "-", before, os.sched_getscheduler(0), seen["policy"], seen["nice"])
+policy = os.sched_getscheduler(0)
+print("|".join(done).replace(" ", "") or "-", before, policy, seen["policy"], seen["nice"])
 """
 
 
