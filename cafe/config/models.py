@@ -123,6 +123,10 @@ class SimConfig(Strict):
 
     timestep: PosFloat = 0.001
     """Physics time step [s] (1 kHz)."""
+    background: bool = True
+    """`cafe serve` integrates each tick's physics on a worker thread, beside the control
+    loop, as a real arm moves while the control PC waits (`cafe.robot.background_physics`);
+    false: inside the tick. Lock-step tests and benches always step synchronously."""
     table: TableConfig = TableConfig()
 
 

@@ -40,10 +40,13 @@ def model_fingerprint(model: mujoco.MjModel) -> str:
 class SceneSource:
     """Builds `scene` messages from a MuJoCo model/data pair (fingerprint computed once)."""
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, settle=None) -> None:
         self.model = model
         self.data = data
         self.fingerprint = model_fingerprint(model)
+        self._settle = settle
+        """Called before `data` is read: a HAL whose physics runs on a worker thread
+        (`BackgroundPhysics.settle`) waits there for the steps in progress."""
 
     @classmethod
     def from_hal(cls, hal) -> SceneSource | None:
@@ -53,11 +56,13 @@ class SceneSource:
         data = getattr(hal, "data", None)
         if not isinstance(model, mujoco.MjModel) or not isinstance(data, mujoco.MjData):
             return None
-        return cls(model, data)
+        return cls(model, data, getattr(hal, "settle", None))
 
     def message(self, seq: int, t: float) -> dict:
         """The `scene` message now; `t` [s] is the caller's clock (the `state` message's
         `t`), `sim_t` the simulation time [s]."""
+        if self._settle is not None:
+            self._settle()
         qpos = self.data.qpos.tolist()  # non-finite values go out as null (encode_pub)
         return {
             "v": PROTOCOL_VERSION,

@@ -67,6 +67,10 @@ class Service:
             from cafe.robot.mujoco_backend import MujocoRobot
 
             hal = MujocoRobot(cfg)
+            if cfg.robot.sim.background:
+                from cafe.robot.background_physics import BackgroundPhysics
+
+                hal = BackgroundPhysics(hal)
         self.hal = hal
         self.core = TeleopCore(cfg)
         self.derived = self.core.derived

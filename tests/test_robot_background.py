@@ -1,0 +1,128 @@
+"""`BackgroundPhysics`: the simulation's steps on a worker thread, never read half-done."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from cafe import ARMS
+from cafe.robot.background_physics import SWITCH_INTERVAL_S, BackgroundPhysics
+from cafe.robot.hal import RobotCommand
+from cafe.robot.mujoco_backend import MujocoRobot
+from cafe.robot.scene import SceneSource
+
+DT = 0.002  # one 500 Hz control tick [s]
+
+
+@pytest.fixture
+def pair(cfg):
+    """A synchronous robot and a background one, both started at home."""
+    sync, bg = MujocoRobot(cfg), BackgroundPhysics(MujocoRobot(cfg))
+    sync.start()
+    bg.start()
+    yield sync, bg
+    bg.stop()
+    sync.stop()
+
+
+def test_same_physics_step_for_step(pair):
+    """Seeded random torques around gravity-free zero, 300 ticks: every state read through
+    the worker equals the synchronous backend's bit for bit."""
+    sync, bg = pair
+    rng = np.random.default_rng(7)
+    cmd = RobotCommand()
+    for k in range(300):
+        for s in ARMS:
+            cmd.arms[s].tau[:] = rng.normal(0.0, 3.0, 7)
+            cmd.arms[s].gripper_closed = k % 100 > 50
+        states = []
+        for robot in (sync, bg):
+            st = robot.read_state()
+            states.append((st.t, *(np.r_[st.arms[s].q, st.arms[s].qd] for s in ARMS)))
+            robot.write_command(cmd)
+            robot.advance(DT)
+        (t_a, *x_a), (t_b, *x_b) = states
+        assert t_a == t_b
+        for a, b in zip(x_a, x_b, strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert bg.read_state().t == pytest.approx(300 * DT)
+
+
+def test_scene_message_waits_for_the_steps(pair):
+    """A scene message right after a long advance (500 steps) shows the state after all of
+    them: the source settles the worker before it reads `qpos`."""
+    sync, bg = pair
+    source = SceneSource.from_hal(bg)
+    bg.advance(0.5)
+    msg = source.message(0, 0.0)
+    sync.advance(0.5)
+    assert msg["sim_t"] == pytest.approx(0.5)
+    np.testing.assert_array_equal(msg["qpos"], sync.data.qpos)
+
+
+def test_an_error_in_the_worker_reaches_the_loop(cfg):
+    robot = MujocoRobot(cfg)
+    bg = BackgroundPhysics(robot)
+    bg.start()
+    try:
+
+        def broken(dt):
+            raise FloatingPointError("simulation diverged")
+
+        robot.advance = broken
+        bg.advance(DT)
+        with pytest.raises(FloatingPointError, match="diverged"):
+            bg.read_state()
+        bg.read_state()  # raised once, then the backend is usable again
+    finally:
+        bg.stop()
+
+
+def test_stop_ends_the_worker_and_restores_the_switch_interval(cfg):
+    before = sys.getswitchinterval()
+    bg = BackgroundPhysics(MujocoRobot(cfg))
+    bg.start()
+    assert sys.getswitchinterval() == pytest.approx(min(before, SWITCH_INTERVAL_S))
+    thread = bg._thread
+    assert thread is not None and thread.is_alive()
+    bg.advance(DT)
+    bg.stop()
+    assert not thread.is_alive()
+    assert sys.getswitchinterval() == pytest.approx(before)
+    t = bg.read_state().t
+    bg.advance(DT)  # stopped: time no longer advances, as for the plain backend
+    assert bg.read_state().t == t
+
+
+FIFO_PROBE = """
+import os, sys
+from cafe.config import load_config
+from cafe.robot.background_physics import BackgroundPhysics
+from cafe.robot.mujoco_backend import MujocoRobot
+bg = BackgroundPhysics(MujocoRobot(load_config(None)))
+bg.start()
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(30))
+except PermissionError:
+    print("not-permitted"); sys.exit(0)
+bg.advance(0.002)
+bg.settle()
+bg.advance(0.002)  # the worker applies the policy on its first wake-up, before stepping
+bg.settle()
+tid = bg._thread.native_id
+os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+print(os.sched_getscheduler(tid) & ~os.SCHED_RESET_ON_FORK, os.sched_getparam(tid).sched_priority)
+bg.stop()
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_FIFO"), reason="Linux scheduling policies")
+def test_worker_follows_a_realtime_loop_one_priority_below():
+    out = subprocess.run(
+        [sys.executable, "-c", FIFO_PROBE], capture_output=True, text=True, check=True
+    ).stdout.split()
+    if out == ["not-permitted"]:
+        pytest.skip("SCHED_FIFO not permitted here")
+    assert [int(v) for v in out] == [os.SCHED_FIFO, 29]
