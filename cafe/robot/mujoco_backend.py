@@ -52,6 +52,7 @@ class MujocoRobot(RobotHAL):
         self.cameras = RobotCameras.from_config(rc)
         self.timestep: float = float(self.model.opt.timestep)
         self._tau_max = np.asarray(rc.limits.tau_max, dtype=float)
+        self._tau_min = -self._tau_max
         self._finger_open = min(cfg.control.gripper_open_width / 2, FINGER_MAX)
         self._home_q = {s: np.asarray(rc.arms[s].home_q, dtype=float) for s in ARMS}
         self._home_neck = np.deg2rad(rc.neck.home_pan_tilt_deg)
@@ -134,15 +135,16 @@ class MujocoRobot(RobotHAL):
 
     def read_state(self) -> RobotState:
         d, st = self.data, self._state
+        qpos, qvel, force = d.qpos, d.qvel, d.actuator_force  # one binding call each
         st.t = float(d.time)
         for s in ARMS:
             arm = st.arms[s]
-            arm.q[:] = d.qpos[self._qpos[s]]
-            arm.qd[:] = d.qvel[self._dof[s]]
-            arm.tau[:] = d.actuator_force[self._motor[s]]
+            arm.q[:] = qpos[self._qpos[s]]
+            arm.qd[:] = qvel[self._dof[s]]
+            arm.tau[:] = force[self._motor[s]]
             f = self._finger_qpos[s]
-            arm.gripper_width = float(d.qpos[f[0]] + d.qpos[f[1]])
-        st.neck_q[:] = d.qpos[self._neck_qpos]
+            arm.gripper_width = float(qpos[f[0]] + qpos[f[1]])
+        st.neck_q[:] = qpos[self._neck_qpos]
         return st
 
     def write_command(self, command: RobotCommand) -> dict[str, np.ndarray]:
@@ -157,20 +159,21 @@ class MujocoRobot(RobotHAL):
                 raise BackendError("MujocoRobot.write_command() before start()")
             return self._applied  # stopped: commands are ignored
         d = self.data
+        ctrl = d.ctrl
         for s in ARMS:
             cmd = command.arms[s]
             out = self._applied[s]
-            if math.isfinite(float(np.sum(cmd.tau))):
-                np.clip(cmd.tau, -self._tau_max, self._tau_max, out=out)
+            if math.isfinite(cmd.tau.sum()):
+                np.clip(cmd.tau, self._tau_min, self._tau_max, out=out)
             else:
                 self.rejected_commands[s] += 1
                 out[:] = d.qfrc_bias[self._dof[s]]
-                np.clip(out, -self._tau_max, self._tau_max, out=out)
-            d.ctrl[self._motor[s]] = out
+                np.clip(out, self._tau_min, self._tau_max, out=out)
+            ctrl[self._motor[s]] = out
             self._finger_target[s] = 0.0 if cmd.gripper_closed else self._finger_open
-        if command.neck_q is not None and math.isfinite(float(np.sum(command.neck_q))):
+        if command.neck_q is not None and math.isfinite(command.neck_q.sum()):
             np.clip(command.neck_q, self._neck_lo, self._neck_hi, out=self._neck_target)
-            d.ctrl[self._neck_act] = self._neck_target
+            ctrl[self._neck_act] = self._neck_target
         return self._applied
 
     def advance(self, dt: float) -> None:
