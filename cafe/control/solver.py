@@ -95,18 +95,41 @@ class QPSolver:
 
     def solve(self) -> int:
         """Push the builder's values, solve warm-started, copy the solution; OSQP status."""
+        self.push()
+        self.run()
+        return self.collect()
+
+    # `solve()` in three parts, so that a caller can run the middle one, the only one
+    # that releases the GIL, on another thread (`BimanualController`, `parallel`).
+    def push(self) -> None:
+        """Hand the builder's current values to OSQP (Ruiz scaling + KKT refactorisation;
+        holds the GIL)."""
         qp, core = self.qp, self._core
         if core is None:  # pragma: no cover - only with an OSQP without the pybind object
             self._osqp.update(q=qp.cost_linear, l=qp.l, u=qp.u, Px=qp.Px, Ax=qp.Ax)
-            res = self._osqp.solve(raise_error=False)
+            return
+        # The pybind11 solver object directly: `OSQP.update/solve` add ~25 µs per tick
+        # (bound clamping copies, a SimpleNamespace of every info field, derivative
+        # caches). Our bounds are finite, so nothing needs clamping.
+        core.update_data_vec(q=qp.cost_linear, l=qp.l, u=qp.u)
+        core.update_data_mat(P_x=qp.Px, P_i=None, A_x=qp.Ax, A_i=None)
+
+    def run(self) -> None:
+        """OSQP's iterations from the previous solution (the GIL is released meanwhile);
+        safe on a worker thread, as long as nothing else touches this solver."""
+        if self._core is None:  # pragma: no cover - see push()
+            self._result = self._osqp.solve(raise_error=False)
+        else:
+            self._core.solve()
+
+    def collect(self) -> int:
+        """Read the status, iterations and solution of `run()`; returns OSQP's status.
+        Call on the main thread: it hands on a SIGINT that OSQP's handler took."""
+        core = self._core
+        if core is None:  # pragma: no cover - see push()
+            res = self._result
             info, x, y = res.info, res.x, res.y
         else:
-            # The pybind11 solver object directly: `OSQP.update/solve` add ~25 µs per tick
-            # (bound clamping copies, a SimpleNamespace of every info field, derivative
-            # caches). Our bounds are finite, so nothing needs clamping.
-            core.update_data_vec(q=qp.cost_linear, l=qp.l, u=qp.u)
-            core.update_data_mat(P_x=qp.Px, P_i=None, A_x=qp.Ax, A_i=None)
-            core.solve()
             info, sol = core.info, core.solution
             x, y = sol.x, sol.y
         self.status = int(info.status_val)
