@@ -7,7 +7,8 @@ arrivals. Reported:
 
 - control tick lateness p50/p99/max [µs], missed ticks, achieved rate;
 - controller compute per tick (both arms) p50/p99 [µs], OSQP update+solve per arm p50/p99;
-- whole tick (state, controllers, command, physics) p50/p99 [µs];
+- whole tick (state, controllers, command; the physics too with `--physics tick`, else
+  only the ticks that had to wait for the physics worker: `physics_waits`) p50/p99 [µs];
 - pose-datagram arrival → first torque command computed from it p50/p99 [µs];
 - anchors period mean and jitter (std, p99 |error|) as seen by the subscriber [ms];
 - CPU use of the service process and of the operator process [% of one core].
@@ -20,6 +21,7 @@ outcome, applied to the loop thread as `cafe serve` does, is reported).
     python bench/loop.py --duration 60 --json bench/results/loop.json
     python bench/loop.py --duration 60 --load 1 --realtime
     python bench/loop.py --duration 60 --rate-hz 1000     # the 1 kHz mode
+    python bench/loop.py --physics tick --parallel on     # A/B of the two worker threads
 """
 
 from __future__ import annotations
@@ -178,6 +180,7 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
     await asyncio.sleep(warmup)
     drain(reset=True)
     missed0, ticks0, fallbacks0 = stats.missed_ticks, stats.ticks, service.qp_fallbacks()
+    waits0 = getattr(service.hal, "waits", 0)
     counters0 = service.counters.as_dict()
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     t0 = time.perf_counter()
@@ -189,6 +192,7 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
     load_cpu = load.cpu_percent() if load is not None else []
     missed, ticks = stats.missed_ticks - missed0, stats.ticks - ticks0
     fallbacks = service.qp_fallbacks() - fallbacks0
+    physics_waits = getattr(service.hal, "waits", 0) - waits0
     counters = {k: v - counters0[k] for k, v in service.counters.as_dict().items()}
     service.request_stop()
     await main
@@ -230,6 +234,9 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
         "load": {"processes": len(load_cpu), "cpu_percent_each": load_cpu},
         "realtime": {"line": rt.line(), **rt.as_dict()},
         "tick_wait": tick_wait,
+        "physics": "worker thread" if hasattr(service.hal, "settle") else "in the tick",
+        "physics_waits": physics_waits,
+        "parallel_solve": cfg.control.parallel_solve,
     }
 
 
@@ -263,10 +270,15 @@ def print_table(r: dict) -> None:
         print(f"  realtime: {r['realtime']['line']}")
     if "tick_wait" in r:
         print(f"  tick wait: {r['tick_wait']}")
+    if "physics" in r:
+        print(
+            f"  physics: {r['physics']} ({r['physics_waits']} ticks waited for it); "
+            f"parallel solve {'on' if r['parallel_solve'] else 'off'}"
+        )
     print(f"  {'':<34} {'p50':>9} {'p99':>9} {'max':>9}")
     row("tick lateness", r["lateness_us"])
     row("control compute, both arms", r["compute_both_arms_us"])
-    row("whole tick (incl. physics)", r["tick_us"])
+    row("whole tick", r["tick_us"])
     row("OSQP update+solve, left arm", r["solve_us"]["left"])
     row("OSQP update+solve, right arm", r["solve_us"]["right"])
     row("pose datagram -> torque command", r["pose_to_command_us"])
@@ -299,6 +311,18 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--realtime", action="store_true", help="service.realtime: true (SCHED_FIFO, mlockall)"
     )
+    parser.add_argument(
+        "--physics",
+        choices=("worker", "tick"),
+        default=None,
+        help="robot.sim.background: MuJoCo steps on a worker thread or inside the tick",
+    )
+    parser.add_argument(
+        "--parallel",
+        choices=("on", "off"),
+        default=None,
+        help="control.parallel_solve: the left arm's OSQP iterations on a worker thread",
+    )
     args = parser.parse_args(argv)
     if args.load < 0:
         parser.error(f"--load: expected a number of processes >= 0, got {args.load}")
@@ -313,6 +337,10 @@ def main(argv=None) -> int:
         data["service"]["realtime"] = True
     if args.rate_hz is not None:
         data["control"]["rate_hz"] = args.rate_hz
+    if args.physics is not None:
+        data["robot"]["sim"]["background"] = args.physics == "worker"
+    if args.parallel is not None:
+        data["control"]["parallel_solve"] = args.parallel == "on"
     cfg = config_from_dict(data, "bench")
 
     import uvloop

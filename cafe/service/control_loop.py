@@ -39,7 +39,8 @@ class LoopStats:
     compute_us: RollingStats = field(default_factory=lambda: RollingStats(5000))
     """Controller compute for both arms per tick [µs]."""
     tick_us: RollingStats = field(default_factory=lambda: RollingStats(5000))
-    """Whole tick: state read, controllers, command, physics [µs]."""
+    """Whole tick: state read, controllers, command [µs]; the physics too where it runs in
+    the tick (`robot.sim.background: false`), else only a wait for the physics worker."""
     pose_to_command_us: RollingStats = field(default_factory=lambda: RollingStats(2000))
     """Pose-datagram arrival → first torque command computed from it [µs]."""
     solve_us: dict[str, RollingStats] = field(
