@@ -438,7 +438,8 @@ class StreamConfig(Strict):
     jpeg_quality: Annotated[int, Field(ge=1, le=100)] = 80
     """JPEG quality of the streamed images (simplejpeg)."""
     nice: Annotated[int, Field(ge=0, le=19)] = 10
-    """The perception process lowers its own priority by this much (the control loop wins)."""
+    """The perception process lowers its own priority by this much and runs SCHED_BATCH
+    (the control loop wins; `cafe.perception.priority`)."""
     source: Literal["mujoco"] = "mujoco"
     """Where the camera images come from (`cafe.perception.sources`)."""
     stale_after: PosFloat = 1.0
