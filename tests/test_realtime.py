@@ -149,3 +149,7 @@ def test_cafe_serve_prints_what_took_effect(tmp_path):
     lines = [ln for ln in res.stdout.splitlines() if ln.strip().startswith("realtime")]
     assert len(lines) == 1, res.stdout
     assert "SCHED_FIFO" in lines[0] and "memory lock" in lines[0] and "CPU pin on" in lines[0]
+    physics = [ln for ln in res.stdout.splitlines() if ln.strip().startswith("physics")]
+    assert physics == [
+        "  physics         MuJoCo steps on a worker thread beside the loop (robot.sim.background)"
+    ], res.stdout

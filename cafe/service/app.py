@@ -88,6 +88,13 @@ async def _serve(
     print(f"  realtime        {rt.line()}", flush=True)
     wake = service.choose_tick_wait(rt.scheduler.status is RtStatus.APPLIED)
     print(f"  tick wait       {wake}", flush=True)
+    if cfg.robot.backend == "mujoco":
+        where = (
+            "on a worker thread beside the loop"
+            if hasattr(service.hal, "settle")
+            else "inside each tick"
+        )
+        print(f"  physics         MuJoCo steps {where} (robot.sim.background)", flush=True)
     if view_proc is not None:
         print(f"  operator view   {view_proc.url}  (perception process, pid {view_proc.pid})")
     if demo:
