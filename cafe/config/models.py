@@ -123,6 +123,10 @@ class SimConfig(Strict):
 
     timestep: PosFloat = 0.001
     """Physics time step [s] (1 kHz)."""
+    background: bool = True
+    """`cafe serve` integrates each tick's physics on a worker thread, beside the control
+    loop, as a real arm moves while the control PC waits (`cafe.robot.background_physics`);
+    false: inside the tick. Lock-step tests and benches always step synchronously."""
     table: TableConfig = TableConfig()
 
 
@@ -365,6 +369,9 @@ class ControlConfig(Strict):
     """Fallback law: spring pushing a joint back inside the position margin [1/s²]."""
     fallback_limit_damping: NonNegFloat = 40.0
     """Fallback law: damping of that spring [1/s]."""
+    parallel_solve: bool = False
+    """Run the left arm's OSQP iterations on a worker thread while the right arm's QP is
+    built and solved (OSQP releases the GIL while iterating; `cafe.control.solve_worker`)."""
     collision: CollisionConfig = CollisionConfig()
     impact: ImpactConfig = ImpactConfig()
 
@@ -431,7 +438,8 @@ class StreamConfig(Strict):
     jpeg_quality: Annotated[int, Field(ge=1, le=100)] = 80
     """JPEG quality of the streamed images (simplejpeg)."""
     nice: Annotated[int, Field(ge=0, le=19)] = 10
-    """The perception process lowers its own priority by this much (the control loop wins)."""
+    """The perception process lowers its own priority by this much and runs SCHED_BATCH
+    (the control loop wins; `cafe.perception.priority`)."""
     source: Literal["mujoco"] = "mujoco"
     """Where the camera images come from (`cafe.perception.sources`)."""
     stale_after: PosFloat = 1.0
