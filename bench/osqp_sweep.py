@@ -149,16 +149,18 @@ def parse_variant(name: str) -> dict:
 # ------------------------------------------------------------------------- recording
 class _Recorder:
     """Patches `QPSolver` so that each instance keeps its set-up data and every solve's
-    value arrays (copies, before the solve)."""
+    value arrays (copies, taken in `push()`, before the solve) and results (`collect()`):
+    both the serial `solve()` and the controller's push / run / collect path."""
 
     def __init__(self) -> None:
         self.solvers: list = []
         self._init = solver_mod.QPSolver.__init__
-        self._solve = solver_mod.QPSolver.solve
+        self._push = solver_mod.QPSolver.push
+        self._collect = solver_mod.QPSolver.collect
 
     def __enter__(self):
         rec = self
-        init, solve = self._init, self._solve
+        init, push, collect = self._init, self._push, self._collect
 
         def patched_init(obj, qp, *a, **k):
             init(obj, qp, *a, **k)
@@ -167,19 +169,24 @@ class _Recorder:
             obj._rec_out = []
             rec.solvers.append(obj)
 
-        def patched_solve(obj):
+        def patched_push(obj):
             obj._rec_ticks.append(_snapshot(obj.qp))
-            st = solve(obj)
+            push(obj)
+
+        def patched_collect(obj):
+            st = collect(obj)
             obj._rec_out.append((st, obj.iterations))
             return st
 
         solver_mod.QPSolver.__init__ = patched_init
-        solver_mod.QPSolver.solve = patched_solve
+        solver_mod.QPSolver.push = patched_push
+        solver_mod.QPSolver.collect = patched_collect
         return self
 
     def __exit__(self, *exc):
         solver_mod.QPSolver.__init__ = self._init
-        solver_mod.QPSolver.solve = self._solve
+        solver_mod.QPSolver.push = self._push
+        solver_mod.QPSolver.collect = self._collect
 
 
 def _snapshot(qp) -> tuple:
@@ -422,7 +429,7 @@ def sweep(streams: dict[str, dict], variants: dict[str, dict], repeat: int, seed
             "iterations_lissajous": _pct(it[~limit_mask]),
             "status_counts": {names[int(x)]: int(n) for x, n in zip(vals, counts, strict=True)},
             "unsolved": int(np.sum(stt != SOLVED)),
-            # The replay's fidelity: 1.0 for 'base' (same settings as the recording).
+            # The replay's fidelity: 1.0 for the variant the recording ran with.
             "same_iterations_as_recorded": float(np.mean(it == rec_it)),
             "update_solve_cpu_us": _pct(c),
             "update_solve_wall_us": _pct(wl),
