@@ -21,7 +21,7 @@ outcome, applied to the loop thread as `cafe serve` does, is reported).
     python bench/loop.py --duration 60 --json bench/results/loop.json
     python bench/loop.py --duration 60 --load 1 --realtime
     python bench/loop.py --duration 60 --rate-hz 1000     # the 1 kHz mode
-    python bench/loop.py --physics tick --parallel on     # A/B of the two worker threads
+    python bench/loop.py --physics tick                   # physics inside the tick (A/B)
 """
 
 from __future__ import annotations
@@ -236,7 +236,6 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
         "tick_wait": tick_wait,
         "physics": "worker thread" if hasattr(service.hal, "settle") else "in the tick",
         "physics_waits": physics_waits,
-        "parallel_solve": cfg.control.parallel_solve,
     }
 
 
@@ -271,10 +270,7 @@ def print_table(r: dict) -> None:
     if "tick_wait" in r:
         print(f"  tick wait: {r['tick_wait']}")
     if "physics" in r:
-        print(
-            f"  physics: {r['physics']} ({r['physics_waits']} ticks waited for it); "
-            f"parallel solve {'on' if r['parallel_solve'] else 'off'}"
-        )
+        print(f"  physics: {r['physics']} ({r['physics_waits']} ticks waited for it)")
     print(f"  {'':<34} {'p50':>9} {'p99':>9} {'max':>9}")
     row("tick lateness", r["lateness_us"])
     row("control compute, both arms", r["compute_both_arms_us"])
@@ -317,12 +313,6 @@ def main(argv=None) -> int:
         default=None,
         help="robot.sim.background: MuJoCo steps on a worker thread or inside the tick",
     )
-    parser.add_argument(
-        "--parallel",
-        choices=("on", "off"),
-        default=None,
-        help="control.parallel_solve: the left arm's OSQP iterations on a worker thread",
-    )
     args = parser.parse_args(argv)
     if args.load < 0:
         parser.error(f"--load: expected a number of processes >= 0, got {args.load}")
@@ -339,8 +329,6 @@ def main(argv=None) -> int:
         data["control"]["rate_hz"] = args.rate_hz
     if args.physics is not None:
         data["robot"]["sim"]["background"] = args.physics == "worker"
-    if args.parallel is not None:
-        data["control"]["parallel_solve"] = args.parallel == "on"
     cfg = config_from_dict(data, "bench")
 
     import uvloop

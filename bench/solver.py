@@ -229,12 +229,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--time-limit", type=float, default=None, help="override control.time_limit")
     ap.add_argument("--rate-hz", type=float, default=None, help="override control.rate_hz")
     ap.add_argument("--no-gil", action="store_true", help="skip the GIL check")
-    ap.add_argument(
-        "--parallel",
-        choices=("on", "off"),
-        default=None,
-        help="override control.parallel_solve (one arm's iterations on a worker thread)",
-    )
     ap.add_argument("--json", type=Path, default=None, help="write the results here")
     args = ap.parse_args(argv)
 
@@ -246,7 +240,6 @@ def main(argv: list[str] | None = None) -> int:
             ("horizon_dt", args.horizon_dt),
             ("time_limit", args.time_limit),
             ("rate_hz", args.rate_hz),
-            ("parallel_solve", None if args.parallel is None else args.parallel == "on"),
         )
         if v is not None
     }

@@ -369,9 +369,6 @@ class ControlConfig(Strict):
     """Fallback law: spring pushing a joint back inside the position margin [1/s²]."""
     fallback_limit_damping: NonNegFloat = 40.0
     """Fallback law: damping of that spring [1/s]."""
-    parallel_solve: bool = False
-    """Run the left arm's OSQP iterations on a worker thread while the right arm's QP is
-    built and solved (OSQP releases the GIL while iterating; `cafe.control.solve_worker`)."""
     collision: CollisionConfig = CollisionConfig()
     impact: ImpactConfig = ImpactConfig()
 

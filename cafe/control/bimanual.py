@@ -22,21 +22,13 @@ from cafe import ARMS
 from cafe.config.models import CafeConfig
 from cafe.control.collision import Obstacles
 from cafe.control.controller import ArmController, ControlStatus
-from cafe.control.solve_worker import SolveWorker, restore_sigint
 
 
 class BimanualController:
     """One `ArmController` per arm plus the arm–arm obstacles between them."""
 
-    def __init__(
-        self, models: dict[str, pin.Model], cfg: CafeConfig, parallel: bool | None = None
-    ) -> None:
+    def __init__(self, models: dict[str, pin.Model], cfg: CafeConfig) -> None:
         self.arms = {s: ArmController(models[s], cfg, s) for s in ARMS}
-        if parallel is None:
-            parallel = cfg.control.parallel_solve
-        self.worker = SolveWorker() if parallel else None
-        """Runs the first arm's OSQP iterations beside the second arm's build and solve
-        (`cafe.control.solve_worker`); None: one after the other on the calling thread."""
         self.other = {"left": "right", "right": "left"}
         self._static = Obstacles.static(cfg)
         # One obstacle set per arm (the other arm's capsules, then the static ones),
@@ -77,8 +69,6 @@ class BimanualController:
         these very states (else it runs here)."""
         if observed is None:
             observed = self.observe(states)
-        if self.worker is not None:
-            return self._compute_parallel(states, targets, taus, twists, observed)
         out = {}
         for s, c in self.arms.items():
             obstacles = self._obstacles[s]
@@ -98,49 +88,6 @@ class BimanualController:
                 observed=observed[s],
             )
         return out
-
-    def _set_obstacles(self, side: str) -> Obstacles:
-        """`side`'s obstacle set with the other arm's capsules as just observed."""
-        obstacles = self._obstacles[side]
-        caps = self.arms[self.other[side]].capsules
-        n = caps.n
-        obstacles.a[:n] = caps.ends[:n]
-        obstacles.b[:n] = caps.ends[n:]
-        obstacles.va[:n] = caps.ends_vel[:n]
-        obstacles.vb[:n] = caps.ends_vel[n:]
-        return obstacles
-
-    def _compute_parallel(self, states, targets, taus, twists, observed):
-        """`compute` with the first arm's iterations on the worker thread."""
-        worker = self.worker
-        solving = {}
-        first = True
-        for s, c in self.arms.items():
-            solving[s] = c.begin(
-                states[s].q,
-                states[s].qd,
-                targets[s],
-                None if twists is None else twists.get(s),
-                self._set_obstacles(s),
-                observed[s],
-            )
-            if solving[s]:
-                if first:
-                    worker.submit(c.solver)
-                else:
-                    c.solver.run()
-            first = False
-        first_side = next(iter(self.arms))
-        if solving[first_side]:
-            worker.wait()
-            restore_sigint()
-        return {s: c.finish(taus[s]) for s, c in self.arms.items()}
-
-    def close(self) -> None:
-        """Stop the solve worker, if any (idempotent)."""
-        if self.worker is not None:
-            self.worker.close()
-            self.worker = None
 
     def held_back(self, side: str) -> bool:
         """Whether `side`'s collision rows bind this tick (it is held back)."""

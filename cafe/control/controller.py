@@ -327,10 +327,10 @@ class ArmController:
             self.solver.run()
         return self.finish(tau_out)
 
-    # `compute()` in two halves around OSQP's iterations (`QPSolver.run`), so that
-    # `BimanualController` can run one arm's iterations on a worker thread while the
-    # other arm builds its QP: `begin()`, then `solver.run()` (anywhere, once), then
-    # `finish()` on the calling thread.
+    # `compute()` in two halves around OSQP's iterations (`QPSolver.run`, the only part
+    # that releases the GIL): `begin()`, `solver.run()`, `finish()`. Running one arm's
+    # iterations on a worker thread beside the other arm's build was measured and dropped
+    # (docs/control.md, "Two arms on two threads").
     def begin(
         self,
         q: np.ndarray,

@@ -1,9 +1,10 @@
 """One OSQP instance per arm: set up once, then values-only updates and warm-started solves.
 
 OSQP 1.x releases the GIL during `solve()` but holds it during `update(Px=, Ax=)` (the
-KKT refactorisation, the larger half of the time): `bench/solver.py` measures both. With
-two cores and both the build (numpy/pinocchio, GIL held) and the refactorisation holding
-the GIL, a thread pool buys nothing, so the service solves on the loop thread.
+KKT refactorisation): `bench/solver.py` measures both. With the build (numpy/pinocchio,
+GIL held) and the refactorisation holding the GIL, only one arm's iterations could run
+beside the other arm's work; measured on the 2-core AMD VM that made the tick slower
+(docs/control.md, "Two arms on two threads"), so the service solves on the loop thread.
 """
 
 from __future__ import annotations
@@ -113,8 +114,8 @@ class QPSolver:
         self.run()
         return self.collect()
 
-    # `solve()` in three parts, so that a caller can run the middle one, the only one
-    # that releases the GIL, on another thread (`BimanualController`, `parallel`).
+    # `solve()` in three parts: what holds the GIL (push, collect) and what does not (run);
+    # bench/osqp_sweep.py records the QPs at push() and the results at collect().
     def push(self) -> None:
         """Hand the builder's current values to OSQP (Ruiz scaling + KKT refactorisation;
         holds the GIL)."""
@@ -129,8 +130,7 @@ class QPSolver:
         core.update_data_mat(P_x=qp.Px, P_i=None, A_x=qp.Ax, A_i=None)
 
     def run(self) -> None:
-        """OSQP's iterations from the previous solution (the GIL is released meanwhile);
-        safe on a worker thread, as long as nothing else touches this solver."""
+        """OSQP's iterations from the previous solution (the GIL is released meanwhile)."""
         if self._core is None:  # pragma: no cover - see push()
             self._result = self._osqp.solve(raise_error=False)
         else:
