@@ -11,11 +11,14 @@ never read or written half-integrated and the physics is the same, step for step
 the synchronous backend (a test holds them equal).
 
 Scheduling: the worker is woken right after the command is written, i.e. about 1.5 ms
-before the next tick reads the state; a tick that starts before the steps end (an overrun)
-waits for them, which is what the synchronous backend would have cost anyway. Where the
-loop thread runs at SCHED_FIFO (`service.realtime`), the worker takes the same policy one
-priority below it at the first `advance()`: the loop's ticks still preempt the physics,
-and a competing normal process cannot delay the steps the next tick waits for.
+before the next tick reads the state, and the control task waits for it (`settle`) just
+before its final busy-wait, 200 µs ahead of the deadline: a worker whose steps are done but
+that still waits for the GIL (which the spinning loop holds) finishes there, in the slack.
+A tick that starts before the steps end (an overrun) waits for them in its state read,
+which is what the synchronous backend would have cost anyway (`waits` counts these).
+Where the loop thread runs at SCHED_FIFO (`service.realtime`), the worker takes the same
+policy one priority below it at the first `advance()`: the loop's ticks still preempt the
+physics, and a competing normal process cannot delay the steps the next tick waits for.
 """
 
 from __future__ import annotations
@@ -53,7 +56,9 @@ class BackgroundPhysics(RobotHAL):
         """(policy, priority) for the worker, read from the loop thread at the first
         `advance()` (after `service.realtime` has been applied)."""
         self.waits = 0
-        """Calls that found the steps still running and waited for them (overruns)."""
+        """State reads (the start of a tick) that found the steps still running and waited
+        for them; the service settles in the slack before each deadline, so these are the
+        ticks whose slack was too short."""
 
     # The simulation's own attributes (model, data, ids, cameras, counters): read them
     # only after `settle()`.
@@ -90,15 +95,14 @@ class BackgroundPhysics(RobotHAL):
     # --- HAL hot path ---------------------------------------------------------------
     def settle(self) -> None:
         """Wait until the last `advance()` has finished; re-raise what it raised."""
-        done = self._done
-        if not done.is_set():
-            self.waits += 1
-            done.wait()
+        self._done.wait()
         if self._error is not None:
             err, self._error = self._error, None
             raise err
 
     def read_state(self) -> RobotState:
+        if not self._done.is_set():
+            self.waits += 1
         self.settle()
         return self.robot.read_state()
 
