@@ -83,20 +83,6 @@ async def test_coroutine_ticks_and_the_ticked_event():
     assert seen[:5] == [0, 1, 2, 3, 4]
 
 
-async def test_before_deadline_runs_once_before_every_tick():
-    """The physics worker is settled in the slack: the hook runs once per tick, before it."""
-    stats = LoopStats()
-    events = []
-    task = ControlTask(
-        lambda: events.append("tick"),
-        500.0,
-        stats,
-        before_deadline=lambda: events.append("settle"),
-    )
-    await run_for(task, 20)
-    assert events[: 2 * stats.ticks] == ["settle", "tick"] * stats.ticks
-
-
 async def test_the_deadline_timer_never_wakes_early_and_lets_the_loop_run():
     """timerfd wake-ups (Linux): never before the requested time; meanwhile the event
     loop serves other tasks (it is a watched file descriptor, not a spin)."""

@@ -11,11 +11,12 @@ never read or written half-integrated and the physics is the same, step for step
 the synchronous backend (a test holds them equal).
 
 Scheduling: the worker is woken right after the command is written, i.e. about 1.5 ms
-before the next tick reads the state, and the control task waits for it (`settle`) just
-before its final busy-wait, 200 µs ahead of the deadline: a worker whose steps are done but
-that still waits for the GIL (which the spinning loop holds) finishes there, in the slack.
-A tick that starts before the steps end (an overrun) waits for them in its state read,
-which is what the synchronous backend would have cost anyway (`waits` counts these).
+before the next tick reads the state. When its steps end while the loop spins (holding
+the GIL), the interpreter hands it the GIL within the switch interval (`SWITCH_INTERVAL_S`)
+to finish. A tick that starts before that (an overrun, or a short slack at 1 kHz) waits
+in its state read (`waits` counts these). Waiting for the worker in the slack instead,
+before the final busy-wait, was measured and dropped: the loop thread then slept in the
+wait and woke late (bench/loop.py, AMD VM, 1 kHz: 18 % missed ticks instead of 1.2 %).
 Where the loop thread runs at SCHED_FIFO (`service.realtime`), the worker takes the same
 policy one priority below it at the first `advance()`: the loop's ticks still preempt the
 physics, and a competing normal process cannot delay the steps the next tick waits for.
@@ -32,10 +33,12 @@ import numpy as np
 from cafe.robot.hal import RobotCommand, RobotHAL, RobotState
 from cafe.robot.mujoco_backend import MujocoRobot
 
-SWITCH_INTERVAL_S = 1e-4
+SWITCH_INTERVAL_S = 2e-5
 """The interpreter's GIL switch interval while a `BackgroundPhysics` runs [s]: a worker
 whose `mj_step` returned waits at most this long for the GIL a spinning loop holds
-(CPython's default, 5 ms, would be longer than a control period)."""
+(CPython's default, 5 ms, would be longer than a control period). 20 µs, not 100: two
+interleaved pairs of 20 s bench/loop.py runs on the idle 2-core AMD VM missed 16 and 1
+ticks against 33 and 28 (noisy machine: an A/B in one session, not a constant)."""
 
 
 class BackgroundPhysics(RobotHAL):

@@ -82,15 +82,10 @@ class ControlTask:
         precise_timer: bool = False,
         clock: Callable[[], float] = time.perf_counter,
         after_tick: Callable[[], None] | None = None,
-        before_deadline: Callable[[], None] | None = None,
     ) -> None:
         self._tick = tick
         self._after_tick = after_tick
         """Called right after every tick, in its slack (the intake refills its budget)."""
-        self._before_deadline = before_deadline
-        """Called once per tick before the final busy-wait (`hard_spin` before the deadline):
-        the physics worker is waited for there (`BackgroundPhysics.settle`), so a worker
-        that only waits for the GIL finishes in the slack, not inside the next tick."""
         self._is_coro = asyncio.iscoroutinefunction(tick)
         self.period = 1.0 / rate_hz
         self.stats = stats
@@ -154,8 +149,6 @@ class ControlTask:
                 # Behind schedule (ticks longer than the period on a loaded machine): still
                 # give the loop one turn per tick, so intake and publisher never starve.
                 await asyncio.sleep(0)
-            if self._before_deadline is not None:
-                self._before_deadline()
             while clock() < deadline:
                 pass
             if not self._running:

@@ -89,7 +89,6 @@ class Service:
             self.stats,
             clock=clock,
             after_tick=self._after_tick,
-            before_deadline=getattr(self.hal, "settle", None),
             precise_timer=cfg.service.tick_wait == "sleep",
         )
         self.topics: list[tuple[str, MessageBuilder]] = [
