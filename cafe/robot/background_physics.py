@@ -16,7 +16,8 @@ the GIL), the interpreter hands it the GIL within the switch interval (`SWITCH_I
 to finish. A tick that starts before that (an overrun, or a short slack at 1 kHz) waits
 in its state read (`waits` counts these). Waiting for the worker in the slack instead,
 before the final busy-wait, was measured and dropped: the loop thread then slept in the
-wait and woke late (bench/loop.py, AMD VM, 1 kHz: 18 % missed ticks instead of 1.2 %).
+wait and woke late (bench/loop.py, AMD VM, 1 kHz: 18 % missed ticks against 7-10 %
+without it, tick lateness p50 242 µs instead of 0.2).
 Where the loop thread runs at SCHED_FIFO (`service.realtime`), the worker takes the same
 policy one priority below it at the first `advance()`: the loop's ticks still preempt the
 physics, and a competing normal process cannot delay the steps the next tick waits for.
