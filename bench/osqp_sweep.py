@@ -37,15 +37,14 @@ and bench/control_steps.py. Timings depend on the machine and its load: this is 
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import random
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+from _serve_harness import machine, write_report  # bench/ is the script's folder
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -487,7 +486,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"OSQP {osqp.__version__} replay: {len(streams)} streams, {total} QPs, "
         f"{len(variants)} variants x {args.repeat} passes in {time.perf_counter() - t1:.0f} s, "
-        f"{os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}"
+        f"{machine()['cpu']} ({os.cpu_count()} CPUs), load {os.getloadavg()[0]:.2f}"
     )
     hdr = (
         f"{'variant':28s} {'iter p50/p95/p99/max':>21s} {'limits p95/p99/max':>19s} "
@@ -503,25 +502,18 @@ def main(argv: list[str] | None = None) -> int:
             f"{c['p50']:5.0f}/{c['p95']:5.0f}/{c['p99']:5.0f}/{c['max']:6.0f}"
         )
     if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
         doc = {
             "benchmark": "osqp_sweep",
             "command": " ".join(["python", "bench/osqp_sweep.py", *(argv or sys.argv[1:])]),
             "osqp": osqp.__version__,
-            "machine": {
-                "cpus": os.cpu_count(),
-                "load_avg_1min": os.getloadavg()[0],
-                "python": platform.python_version(),
-                "platform": platform.platform(),
-            },
+            "machine": machine(),
             "base_settings": BASE,
             "shipped_settings": shipped(),
             "streams": {k: int(s["Px"].shape[0]) for k, s in sorted(streams.items())},
             "repeat": args.repeat,
             "variants": res,
         }
-        args.json.write_text(json.dumps(doc, indent=2))
-        print(f"wrote {args.json}")
+        write_report(doc, str(args.json))
     return 0
 
 
