@@ -183,9 +183,6 @@ class ArmController:
         self._observed = False
         self._obs_q = np.zeros(NV)
         self._obs_qd = np.zeros(NV)
-        self._solving = False
-        """`begin()` handed a QP to OSQP that `finish()` has not collected yet."""
-        self._t0 = self._t2 = 0
 
         # Build once at home so that OSQP's scaling sees representative data.
         target = self._home_target()
@@ -323,29 +320,10 @@ class ArmController:
         capsules to keep away from (default: the static ones, e.g. the torso); the other
         arm's via `BimanualController`. `observed`: the caller has just run `observe(q, qd)`
         with these very arrays, unchanged since (skips comparing them again)."""
-        if self.begin(q, qd, T_world_target, twist_world_target, obstacles, observed):
-            self.solver.run()
-        return self.finish(tau_out)
-
-    # `compute()` in two halves around OSQP's iterations (`QPSolver.run`, the only part
-    # that releases the GIL): `begin()`, `solver.run()`, `finish()`. Running one arm's
-    # iterations on a worker thread beside the other arm's build was measured and dropped
-    # (docs/control.md, "Two arms on two threads").
-    def begin(
-        self,
-        q: np.ndarray,
-        qd: np.ndarray,
-        T_world_target: pin.SE3,
-        twist_world_target: np.ndarray | None = None,
-        obstacles: Obstacles | None = None,
-        observed: bool = False,
-    ) -> bool:
-        """The first half of `compute()` (same arguments): checks, model terms, the QP's
-        values, handed to OSQP. True: `solver.run()` is due before `finish()`; False:
-        nothing to solve (non-finite input: `finish()` holds the last torque)."""
-        self._t0 = time.perf_counter_ns()
+        t0 = time.perf_counter_ns()
         if not self._initialised:
             self.reset(q if np.all(np.isfinite(q)) else self.q_home)
+        tau = self._tau
         p_t = T_world_target.translation
         R_t = T_world_target.rotation
         self.held_back = False
@@ -358,51 +336,6 @@ class ArmController:
             and np.isfinite(R_t).all()
             and (twist_world_target is None or np.isfinite(twist_world_target).all())
         ):
-            self._solving = False
-            return False
-        t1 = time.perf_counter_ns()
-        if not (
-            known
-            or (
-                self._observed
-                and np.array_equal(q, self._obs_q)
-                and np.array_equal(qd, self._obs_qd)
-            )
-        ):
-            self.observe(q, qd)
-        self._observed = False
-        # From here on the owned copies: the compiled kernels then always see the same
-        # array types (a read-only or float32 caller array would compile a new variant).
-        q, qd = self._obs_q, self._obs_qd
-        twist = None
-        if self.feedforward:
-            if twist_world_target is None:
-                twist = self.target_motion.update(p_t, R_t)
-            else:
-                twist = self.target_motion.given(twist_world_target, p_t, R_t)
-        self.distances.update(self._obstacles(obstacles))
-        self.impedance.update(self.terms, p_t, R_t, twist)
-        self.qp.build(
-            self.terms,
-            self.impedance,
-            q,
-            qd,
-            self.tau_cmd_prev,
-            self.qdd_prev,
-            self.distances,
-        )
-        t2 = time.perf_counter_ns()
-        self.solver.push()
-        self.last_build_s = (t2 - t1) * 1e-9
-        self._t2 = t2
-        self._solving = True
-        return True
-
-    def finish(self, tau_out: np.ndarray) -> ControlStatus:
-        """The second half of `compute()`: the solution's torque (or the fallback law),
-        the command guard, statistics; writes the torque [Nm] into `tau_out`."""
-        tau = self._tau
-        if not self._solving:
             # Nothing trustworthy to compute from: hold the last torque.
             tau[:] = self.tau_prev
             status = ControlStatus.FALLBACK_NAN
@@ -412,10 +345,42 @@ class ArmController:
             self.target_motion.reset()
             self.guard.limit_torque(tau, self.terms.g, self.tau_cmd_prev)
         else:
-            self._solving = False
+            t1 = time.perf_counter_ns()
+            if not (
+                known
+                or (
+                    self._observed
+                    and np.array_equal(q, self._obs_q)
+                    and np.array_equal(qd, self._obs_qd)
+                )
+            ):
+                self.observe(q, qd)
+            self._observed = False
+            # From here on the owned copies: the compiled kernels then always see the same
+            # array types (a read-only or float32 caller array would compile a new variant).
             q, qd = self._obs_q, self._obs_qd
-            osqp_status = self.solver.collect()
-            self.last_solve_s = (time.perf_counter_ns() - self._t2) * 1e-9
+            twist = None
+            if self.feedforward:
+                if twist_world_target is None:
+                    twist = self.target_motion.update(p_t, R_t)
+                else:
+                    twist = self.target_motion.given(twist_world_target, p_t, R_t)
+            self.distances.update(self._obstacles(obstacles))
+            self.impedance.update(self.terms, p_t, R_t, twist)
+            self.qp.build(
+                self.terms,
+                self.impedance,
+                q,
+                qd,
+                self.tau_cmd_prev,
+                self.qdd_prev,
+                self.distances,
+            )
+            t2 = time.perf_counter_ns()
+            osqp_status = self.solver.solve()
+            t3 = time.perf_counter_ns()
+            self.last_build_s = (t2 - t1) * 1e-9
+            self.last_solve_s = (t3 - t2) * 1e-9
             self.last_osqp_status = osqp_status
             self.last_iterations = self.solver.iterations
             x = self.solver.x
@@ -446,7 +411,7 @@ class ArmController:
         if self.held_back:
             self.held_back_ticks += 1
         self.last_status = status
-        self.last_compute_s = (time.perf_counter_ns() - self._t0) * 1e-9
+        self.last_compute_s = (time.perf_counter_ns() - t0) * 1e-9
         return status
 
     def _solved_torque(self, x: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> bool:

@@ -61,8 +61,7 @@ class BackgroundPhysics(RobotHAL):
         `advance()` (after `service.realtime` has been applied)."""
         self.waits = 0
         """State reads (the start of a tick) that found the steps still running and waited
-        for them; the service settles in the slack before each deadline, so these are the
-        ticks whose slack was too short."""
+        for them: ticks whose slack was too short for the steps and the GIL hand-over."""
 
     # The simulation's own attributes (model, data, ids, cameras, counters): read them
     # only after `settle()`.
