@@ -44,7 +44,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _serve_harness import machine, write_report  # bench/ is the script's folder
+from _serve_harness import machine, percentiles, write_report  # bench/ is the script's folder
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -358,17 +358,6 @@ def replay(st: dict, settings: dict, out_cpu: np.ndarray, out_wall: np.ndarray):
     return it, status
 
 
-def _pct(v) -> dict:
-    v = np.asarray(v, dtype=float)
-    return {
-        "p50": float(np.percentile(v, 50)),
-        "p95": float(np.percentile(v, 95)),
-        "p99": float(np.percentile(v, 99)),
-        "max": float(v.max()),
-        "mean": float(v.mean()),
-    }
-
-
 def sweep(streams: dict[str, dict], variants: dict[str, dict], repeat: int, seed: int) -> dict:
     keys = sorted(streams)
     # Contiguous copies, so that the replay hands OSQP views without conversions.
@@ -423,15 +412,15 @@ def sweep(streams: dict[str, dict], variants: dict[str, dict], repeat: int, seed
         names = {int(x): osqp.SolverStatus(int(x)).name.removeprefix("OSQP_") for x in vals}
         res[v] = {
             "settings": variants[v],
-            "iterations": _pct(it),
-            "iterations_limit_scenarios": _pct(it[limit_mask]),
-            "iterations_lissajous": _pct(it[~limit_mask]),
+            "iterations": percentiles(it),
+            "iterations_limit_scenarios": percentiles(it[limit_mask]),
+            "iterations_lissajous": percentiles(it[~limit_mask]),
             "status_counts": {names[int(x)]: int(n) for x, n in zip(vals, counts, strict=True)},
             "unsolved": int(np.sum(stt != SOLVED)),
             # The replay's fidelity: 1.0 for the variant the recording ran with.
             "same_iterations_as_recorded": float(np.mean(it == rec_it)),
-            "update_solve_cpu_us": _pct(c),
-            "update_solve_wall_us": _pct(wl),
+            "update_solve_cpu_us": percentiles(c),
+            "update_solve_wall_us": percentiles(wl),
             "over_0.8ms": int(np.sum(c > 800.0)),
             "worst_streams_p99_iter": sorted(
                 ((k, float(np.percentile(it[a:b], 99))) for k, (a, b) in per_stream_bounds.items()),

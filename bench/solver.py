@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
-from _serve_harness import machine  # bench/ is the script's folder
+from _serve_harness import machine, percentiles  # bench/ is the script's folder
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -49,18 +49,6 @@ from cafe.control.bimanual import BimanualController  # noqa: E402
 from cafe.robot.hal import RobotCommand  # noqa: E402
 from cafe.robot.mujoco_backend import MujocoRobot  # noqa: E402
 from cafe.robot.panda import load_arm_model  # noqa: E402
-
-
-def _stats(values_us: np.ndarray) -> dict[str, float]:
-    v = np.asarray(values_us, dtype=float)
-    return {
-        "p50": float(np.percentile(v, 50)),
-        "p95": float(np.percentile(v, 95)),
-        "p99": float(np.percentile(v, 99)),
-        "max": float(v.max()),
-        "mean": float(v.mean()),
-        "n": int(v.size),
-    }
 
 
 def lissajous_target(T_world_home: pin.SE3, t: float, mirror: float) -> pin.SE3:
@@ -127,17 +115,17 @@ def run(cfg, ticks: int, warmup: int) -> dict:
         robot.advance(dt)
     out = {
         "both_arms": {
-            "compute_us": _stats(both_ns / 1e3),
-            "compute_cpu_us": _stats(both_cpu_ns / 1e3),
+            "compute_us": percentiles(both_ns / 1e3),
+            "compute_cpu_us": percentiles(both_cpu_ns / 1e3),
         }
     }
     for s, c in ctl.items():
         out[s] = {
-            "solve_us": _stats(solve_ns[s] / 1e3),
-            "build_us": _stats(build_ns[s] / 1e3),
-            "compute_us": _stats(compute_ns[s] / 1e3),
-            "iterations": _stats(iters[s]),
-            "tracking_error_mm": _stats(track_err[s] * 1e3),
+            "solve_us": percentiles(solve_ns[s] / 1e3),
+            "build_us": percentiles(build_ns[s] / 1e3),
+            "compute_us": percentiles(compute_ns[s] / 1e3),
+            "iterations": percentiles(iters[s]),
+            "tracking_error_mm": percentiles(track_err[s] * 1e3),
             "status_counts": {st.value: n_ for st, n_ in c.counts.items()},
             "fallbacks": c.fallbacks,
             "held_back_ticks": c.held_back_ticks,
