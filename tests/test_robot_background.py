@@ -107,9 +107,7 @@ try:
     os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(30))
 except PermissionError:
     print("not-permitted"); sys.exit(0)
-bg.advance(0.002)
-bg.settle()
-bg.advance(0.002)  # the worker applies the policy on its first wake-up, before stepping
+bg.advance(0.002)  # reads the loop's policy; the worker applies it before stepping
 bg.settle()
 tid = bg._thread.native_id
 os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
