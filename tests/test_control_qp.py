@@ -477,3 +477,41 @@ def test_ctrl_c_caught_by_osqp_after_its_last_check_still_reaches_the_process(ct
     assert status == int(osqp_status("OSQP_SOLVED"))
     assert status_after == int(osqp_status("OSQP_SOLVED"))
     assert seen == [True]
+
+
+def _sym_cases():
+    rng = np.random.default_rng(11)
+    full = rng.standard_normal((6, 6))
+    block = rng.standard_normal((6, 6))
+    block[:3, 3:] = 0.0
+    block[3:, :3] = 0.0
+    q, _ = np.linalg.qr(rng.standard_normal((6, 6)))
+    repeated = q @ np.diag([2.0, 2.0, 2.0, 1e-9, 5.0, 5.0]) @ q.T  # repeated and tiny
+    stiff = np.diag([1e4, 1e4, 1e4, 3e1, 3e1, 3e1]) @ (full @ full.T) * 1e-3
+    return {
+        "full": full + full.T,
+        "block_diagonal": block + block.T,
+        "repeated_eigenvalues": repeated,
+        "diagonal": np.diag([3.0, -1.0, 0.0, 7.0, 7.0, 1e-6]),
+        "identity": np.eye(6),
+        "zero": np.zeros((6, 6)),
+        "badly_scaled": 0.5 * (stiff + stiff.T),
+    }
+
+
+@pytest.mark.parametrize("name", list(_sym_cases()))
+def test_sym_eig_matches_lapack(name):
+    """The impedance's Jacobi eigen-solver (`qp_kernel.sym_eig`): eigenvalues equal to
+    LAPACK's to 1e-12 of ‖A‖, orthonormal eigenvectors (1e-13), A = V diag(w) Vᵀ (1e-12 ‖A‖),
+    block-diagonal input keeps block-diagonal eigenvectors."""
+    from cafe.control import qp_kernel
+
+    A = _sym_cases()[name]
+    scale = max(np.abs(A).max(), 1e-300)
+    w, V = np.zeros(6), np.zeros((6, 6))
+    qp_kernel.sym_eig(A.copy(), w, V)
+    np.testing.assert_allclose(np.sort(w), np.linalg.eigvalsh(A), atol=1e-12 * scale, rtol=0)
+    np.testing.assert_allclose(V.T @ V, np.eye(6), atol=1e-13)
+    np.testing.assert_allclose(V @ np.diag(w) @ V.T, A, atol=1e-12 * scale, rtol=0)
+    if name == "block_diagonal":
+        assert np.abs(V[:3, 3:]).max() == 0.0 and np.abs(V[3:, :3]).max() == 0.0

@@ -5,8 +5,14 @@ of interpreter and ufunc dispatch for a few dozen floats, so the build's time wa
 all dispatch (`bench/solver.py`, docs/control.md). `build_values` does the same
 arithmetic — term by term, in the order and with the formulas of `MpcQP`'s methods
 (`_cost_tracking`, `_cost_posture`, `_cost_smoothness`, `_rows_*`), which stay the
-documented reference — in one call with plain loops. `tests/test_control_qp.py` checks
-the compiled build against both the numpy methods and the dense written formulation.
+documented reference — in one call with plain loops. The kernels call no BLAS or LAPACK
+routine either (their matrices are at most 21 x 21): measured on the 2-core AMD VM, a
+dgemm/dsyevd/dgesv behind numba's `@`, `eigh` and `solve` cost several µs each at a cold
+cache, which is what the tick sees after the MuJoCo step and the other arm (impedance
+13 µs alone, 34 µs after a physics step; docs/control.md, "Issue 12, fourth pass"); the
+symmetric eigenproblem of the impedance is a small Jacobi solver (`sym_eig`).
+`tests/test_control_qp.py` checks the compiled build against both the numpy methods and
+the dense written formulation.
 
 Start-up: the first process in a fresh checkout compiles every kernel (~40 s on the
 loaded 2-core Xeon, once; `ArmController` warms them at construction, never in a tick);
@@ -44,6 +50,47 @@ def _braking(d, two_brake):
     """sign(d) √(2 a |d|) (see `qp.braking_speed`)."""
     v = np.sqrt(two_brake * abs(d))
     return v if d >= 0.0 else -v
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _matmul(A, B, out):
+    """out = A B with plain loops (small matrices: no BLAS call, see the module docstring)."""
+    for i in range(A.shape[0]):
+        for j in range(B.shape[1]):
+            s = 0.0
+            for k in range(A.shape[1]):
+                s += A[i, k] * B[k, j]
+            out[i, j] = s
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _spd_solve(A, B, X):
+    """X = A⁻¹ B for a symmetric positive-definite `A` (Cholesky A = L Lᵀ, plain loops;
+    `A` is left unchanged). Used on J Jᵀ + λ²I, positive definite for λ > 0."""
+    n = A.shape[0]
+    L = np.zeros((n, n))
+    for j in range(n):
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        d = np.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / d
+    for col in range(B.shape[1]):
+        for i in range(n):  # L y = b
+            s = B[i, col]
+            for k in range(i):
+                s -= L[i, k] * X[k, col]
+            X[i, col] = s / L[i, i]
+        for i in range(n - 1, -1, -1):  # Lᵀ x = y
+            s = X[i, col]
+            for k in range(i + 1, n):
+                s -= L[k, i] * X[k, col]
+            X[i, col] = s / L[i, i]
 
 
 @njit(cache=True, fastmath=False, nogil=True)
@@ -123,12 +170,26 @@ def build_values(
         scalars[5],
     )
     # ---- tracking: r = G q̈ + c, P_acc = GᵀWG, c_acc = GᵀWc (`_cost_tracking`)
-    BKs = B @ Ks
-    BDs = B @ Ds
-    KJ = BKs @ J
-    DJ = BDs @ J
-    c0 = bias - a_target + BKs @ e + BDs @ e_rate
-    ke = BKs @ e_rate
+    BKs = np.empty((6, 6))
+    BDs = np.empty((6, 6))
+    _matmul(B, Ks, BKs)
+    _matmul(B, Ds, BDs)
+    KJ = np.empty((6, NV))
+    DJ = np.empty((6, NV))
+    _matmul(BKs, J, KJ)
+    _matmul(BDs, J, DJ)
+    c0 = np.empty(6)
+    ke = np.empty(6)
+    for r in range(6):
+        s_e = 0.0
+        s_d = 0.0
+        s_k = 0.0
+        for j in range(6):
+            s_e += BKs[r, j] * e[j]
+            s_d += BDs[r, j] * e_rate[j]
+            s_k += BKs[r, j] * e_rate[j]
+        c0[r] = bias[r] - a_target[r] + s_e + s_d
+        ke[r] = s_k
     G = np.empty((6 * N, na))
     cvec = np.empty(6 * N)
     for k in range(N):
@@ -148,22 +209,54 @@ def build_values(
         w = w_track[row % 6]
         for col in range(na):
             GW[row, col] = w * G[row, col]
-    P_acc[:, :] = G.T @ GW
-    cl = GW.T @ cvec
-    # ---- posture (`_cost_posture`)
-    JJt = J @ J.T
-    for i in range(6):
-        JJt[i, i] += lam2
-    JpT = np.linalg.solve(JJt, J)
-    Nn = -(JpT.T @ J)
-    for i in range(NV):
-        Nn[i, i] += 1.0
-    N_null[:, :] = Nn
-    wNtN = w_p * (Nn.T @ Nn)
+    for a in range(na):  # GᵀWG is symmetric: one triangle, mirrored
+        for b in range(a, na):
+            s = 0.0
+            for row in range(6 * N):
+                s += G[row, a] * GW[row, b]
+            P_acc[a, b] = s
+            P_acc[b, a] = s
+    cl = np.empty(na)
+    for a in range(na):
+        s = 0.0
+        for row in range(6 * N):
+            s += GW[row, a] * cvec[row]
+        cl[a] = s
+    # ---- posture (`_cost_posture`): N = I − J⁺J with J⁺ᵀ = (J Jᵀ + λ²I)⁻¹ J
+    JJt = np.empty((6, 6))
+    for r in range(6):
+        for c in range(r, 6):
+            s = 0.0
+            for k in range(NV):
+                s += J[r, k] * J[c, k]
+            JJt[r, c] = s
+            JJt[c, r] = s
+        JJt[r, r] += lam2
+    JpT = np.empty((6, NV))
+    _spd_solve(JJt, J, JpT)
+    for r in range(NV):
+        for c in range(NV):
+            s = 0.0
+            for k in range(6):
+                s += JpT[k, r] * J[k, c]
+            N_null[r, c] = (1.0 if r == c else 0.0) - s
+    wNtN = np.empty((NV, NV))
+    for r in range(NV):
+        for c in range(r, NV):
+            s = 0.0
+            for k in range(NV):
+                s += N_null[k, r] * N_null[k, c]
+            wNtN[r, c] = w_p * s
+            wNtN[c, r] = w_p * s
     sk = 2.0 * np.sqrt(kp)
     for i in range(NV):
         a_post[i] = kp * (q_home[i] - q[i]) - sk * qd[i]
-    wa = wNtN @ a_post
+    wa = np.empty(NV)
+    for i in range(NV):
+        s = 0.0
+        for j in range(NV):
+            s += wNtN[i, j] * a_post[j]
+        wa[i] = s
     for k in range(N):
         o = NV * k
         for i in range(NV):
@@ -220,12 +313,14 @@ def build_values(
         lo[rt + i] = l0 - h[i]
         hi[rt + i] = h0 - h[i]
     # ---- acceleration rows (`_rows_acceleration`)
-    hold = tau_cmd_prev + g - h
-    hold = M_inv @ hold
     for i in range(NV):
-        qdd_hold[i] = hold[i]
-        la = min(-qdd_max[i], hold[i])
-        ha = max(qdd_max[i], hold[i])
+        s = 0.0
+        for j in range(NV):
+            s += M_inv[i, j] * (tau_cmd_prev[j] + g[j] - h[j])
+        qdd_hold[i] = s
+    for i in range(NV):
+        la = min(-qdd_max[i], qdd_hold[i])
+        ha = max(qdd_max[i], qdd_hold[i])
         for k in range(N):
             lo[r_acc0 + NV * k + i] = la
             hi[r_acc0 + NV * k + i] = ha
@@ -285,23 +380,50 @@ def impedance_values(
         e[i] = p_ee[i] - p_target[i]
     for i in range(6):
         e_rate[i] = v_ee[i] - twist_target[i]
-    T = J @ M_inv
-    B[:, :] = T @ J.T
-    B[:, :] = 0.5 * (B + B.T)
-    if decoupled:
-        for i in range(3):
-            for j in range(3, 6):
-                B[i, j] = 0.0
-                B[j, i] = 0.0
-    S = B * kk
-    w, V = np.linalg.eigh(S)
+    # B = J M⁻¹ Jᵀ, symmetrised (plain loops: no BLAS/LAPACK call in the tick, see the
+    # module docstring).
+    T = np.empty((6, NV))
+    for r in range(6):
+        for c in range(NV):
+            s = 0.0
+            for k in range(NV):
+                s += J[r, k] * M_inv[k, c]
+            T[r, c] = s
+    for r in range(6):
+        for c in range(r, 6):
+            s_rc = 0.0
+            s_cr = 0.0
+            for k in range(NV):
+                s_rc += T[r, k] * J[c, k]
+                s_cr += T[c, k] * J[r, k]
+            x = 0.5 * (s_rc + s_cr)
+            if decoupled and r < 3 and c >= 3:
+                x = 0.0
+            B[r, c] = x
+            B[c, r] = x
+    S = np.empty((6, 6))
+    for r in range(6):
+        for c in range(6):
+            S[r, c] = B[r, c] * kk[r, c]
+    w = np.empty(6)
+    V = np.empty((6, 6))
+    sym_eig(S, w, V)
     for i in range(6):
-        w[i] = np.sqrt(max(w[i], eig_floor))
-    W = V / w
-    D[:, :] = (W @ V.T) * kk * (2.0 * zeta)
-    Fv = D @ e_rate
+        w[i] = 1.0 / np.sqrt(max(w[i], eig_floor))
+    two_zeta = 2.0 * zeta
+    for r in range(6):
+        for c in range(r, 6):
+            s = 0.0
+            for k in range(6):
+                s += V[r, k] * w[k] * V[c, k]
+            x = s * kk[r, c] * two_zeta
+            D[r, c] = x
+            D[c, r] = x
     for i in range(6):
-        F[i] = Fv[i] + k_diag[i] * e[i]
+        s = k_diag[i] * e[i]
+        for j in range(6):
+            s += D[i, j] * e_rate[j]
+        F[i] = s
     nf = np.sqrt(F[0] * F[0] + F[1] * F[1] + F[2] * F[2])
     nt = np.sqrt(F[3] * F[3] + F[4] * F[4] + F[5] * F[5])
     st = 1.0 if nf <= force_max else force_max / nf
@@ -313,6 +435,63 @@ def impedance_values(
         for j in range(6):
             Ks[i, j] = sc * (k_diag[i] if i == j else 0.0)
             Ds[i, j] = sc * D[i, j]
+
+
+@njit(cache=True, nogil=True)
+def sym_eig(A, w, V):
+    """Eigen-decomposition of the symmetric n x n `A` (destroyed) by cyclic Jacobi
+    rotations: A = V diag(w) Vᵀ, columns of `V` orthonormal, `w` unsorted. Rotations of
+    zero entries are skipped, so a block-diagonal A costs only its blocks. Accurate to a
+    few ulps of ‖A‖ (tests hold it to LAPACK's `dsyevd`); ~1 µs for the decoupled 6 x 6,
+    where LAPACK through numba costs several µs and cold caches inside a tick."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            V[i, j] = 1.0 if i == j else 0.0
+    total = 0.0
+    for i in range(n):
+        for j in range(n):
+            total += A[i, j] * A[i, j]
+    for _sweep in range(50):
+        off = 0.0
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                off += A[p, q] * A[p, q]
+        if off <= 1e-32 * total:
+            break
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq = A[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (A[q, q] - A[p, p]) / (2.0 * apq)
+                if abs(theta) > 1e150:
+                    t = 0.5 / theta
+                else:
+                    t = 1.0 / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                    if theta < 0.0:
+                        t = -t
+                c = 1.0 / np.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(n):  # A J (columns p, q)
+                    akp = A[k, p]
+                    akq = A[k, q]
+                    A[k, p] = c * akp - s * akq
+                    A[k, q] = s * akp + c * akq
+                for k in range(n):  # Jᵀ (A J) (rows p, q)
+                    apk = A[p, k]
+                    aqk = A[q, k]
+                    A[p, k] = c * apk - s * aqk
+                    A[q, k] = s * apk + c * aqk
+                A[p, q] = 0.0
+                A[q, p] = 0.0
+                for k in range(n):
+                    vkp = V[k, p]
+                    vkq = V[k, q]
+                    V[k, p] = c * vkp - s * vkq
+                    V[k, q] = s * vkp + c * vkq
+    for i in range(n):
+        w[i] = A[i, i]
 
 
 @njit(cache=True, nogil=True)
@@ -337,7 +516,12 @@ def guard_values(
     """`CommandGuard.apply` (steps 1–3, same formulas as its numpy methods) in place on
     `tau` [Nm] and `tau_cmd_prev`; returns whether step 1 changed the command."""
     n = q.shape[0]
-    qdd = M_inv @ (tau - h)
+    qdd = np.empty(n)
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += M_inv[i, j] * (tau[j] - h[j])
+        qdd[i] = s
     lo = np.empty(n)
     hi = np.empty(n)
     inside = True
@@ -357,9 +541,11 @@ def guard_values(
     if not inside:
         for i in range(n):
             qdd[i] = min(max(qdd[i], lo[i]), hi[i])
-        t2 = M @ qdd
         for i in range(n):
-            tau[i] = t2[i] + h[i]
+            s = h[i]
+            for j in range(n):
+                s += M[i, j] * qdd[j]
+            tau[i] = s
         changed = True
     for i in range(n):
         tm = tau_max[i]
