@@ -11,7 +11,9 @@ arrivals. Reported:
   only the ticks that had to wait for the physics worker: `physics_waits`) p50/p99 [µs];
 - pose-datagram arrival → first torque command computed from it p50/p99 [µs];
 - anchors period mean and jitter (std, p99 |error|) as seen by the subscriber [ms];
-- CPU use of the service process and of the operator process [% of one core].
+- CPU use of the service process and of the operator process [% of one core];
+- the publisher's jobs (summary, one per topic): how many ran, how many ticks they were
+  deferred for want of slack, how many ran without room (`slack_jobs`).
 
 `--load N` runs N competitor processes (`python -c "while True: pass"`) beside the service
 from before the warm-up until the end of the measured time, so numbers under load are
@@ -181,6 +183,8 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
     drain(reset=True)
     missed0, ticks0, fallbacks0 = stats.missed_ticks, stats.ticks, service.qp_fallbacks()
     waits0 = getattr(service.hal, "waits", 0)
+    gate = service.slack_gate
+    gate0 = (gate.runs, gate.deferred, gate.forced)
     counters0 = service.counters.as_dict()
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
     t0 = time.perf_counter()
@@ -193,6 +197,15 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
     missed, ticks = stats.missed_ticks - missed0, stats.ticks - ticks0
     fallbacks = service.qp_fallbacks() - fallbacks0
     physics_waits = getattr(service.hal, "waits", 0) - waits0
+    slack_jobs = {
+        k: v - v0
+        for k, v, v0 in zip(
+            ("runs", "deferred", "forced"),
+            (gate.runs, gate.deferred, gate.forced),
+            gate0,
+            strict=True,
+        )
+    }
     counters = {k: v - counters0[k] for k, v in service.counters.as_dict().items()}
     service.request_stop()
     await main
@@ -236,6 +249,7 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
         "tick_wait": tick_wait,
         "physics": "worker thread" if hasattr(service.hal, "settle") else "in the tick",
         "physics_waits": physics_waits,
+        "slack_jobs": slack_jobs,
     }
 
 
@@ -271,6 +285,12 @@ def print_table(r: dict) -> None:
         print(f"  tick wait: {r['tick_wait']}")
     if "physics" in r:
         print(f"  physics: {r['physics']} ({r['physics_waits']} ticks waited for it)")
+    if "slack_jobs" in r:
+        j = r["slack_jobs"]
+        print(
+            f"  publisher jobs: {j['runs']} run in a tick's slack, {j['deferred']} ticks "
+            f"deferred, {j['forced']} forced (no room within their patience)"
+        )
     print(f"  {'':<34} {'p50':>9} {'p99':>9} {'max':>9}")
     row("tick lateness", r["lateness_us"])
     row("control compute, both arms", r["compute_both_arms_us"])

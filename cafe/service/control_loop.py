@@ -21,6 +21,7 @@ starves the intake (poses would go stale and the watchdog would hold).
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -52,13 +53,16 @@ class LoopStats:
     missed_ticks: int = 0
 
     def summary(self) -> dict[str, float]:
-        """Percentiles over the rolling windows (tens of µs: call at a few Hz, not per tick)."""
+        """Percentiles over the rolling windows (~100 µs: call at a few Hz, in a tick's
+        slack, not per tick)."""
+        late50, late99 = self.lateness_us.percentiles((50, 99))
+        compute50, compute99 = self.compute_us.percentiles((50, 99))
         return {
             "rate_hz": self.rate.rate(),
-            "lateness_p50_us": self.lateness_us.percentile(50),
-            "lateness_p99_us": self.lateness_us.percentile(99),
-            "compute_p50_us": self.compute_us.percentile(50),
-            "compute_p99_us": self.compute_us.percentile(99),
+            "lateness_p50_us": late50,
+            "lateness_p99_us": late99,
+            "compute_p50_us": compute50,
+            "compute_p99_us": compute99,
             "tick_p99_us": self.tick_us.percentile(99),
             "pose_to_command_p99_us": self.pose_to_command_us.percentile(99),
         }
@@ -106,9 +110,22 @@ class ControlTask:
         self.ticked = asyncio.Event()
         """Set after every tick: work that may wait a few ms (publishing) waits for it, so
         it runs in the slack right after a tick instead of delaying the next one."""
+        self.next_deadline = math.inf
+        """Deadline of the next tick [s, `clock`] (inf until the first tick)."""
 
     def stop(self) -> None:
         self._running = False
+        self.ticked.set()  # release what waits for a tick
+
+    @property
+    def running(self) -> bool:
+        """Between the start of `run()` and `stop()` (or its end)."""
+        return self._running
+
+    def slack(self, now: float) -> float:
+        """How long [s] a callback starting at `now` may run before it delays the next tick:
+        up to its deadline less the final busy-wait (`hard_spin`); inf before the first tick."""
+        return self.next_deadline - self.hard_spin - now
 
     async def run(self) -> None:
         clock = self._clock
@@ -121,6 +138,8 @@ class ControlTask:
         try:
             await self._run(timer, clock, period, stats)
         finally:
+            self._running = False
+            self.ticked.set()
             if timer is not None:
                 timer.close()
 
@@ -170,6 +189,7 @@ class ControlTask:
             stats.tick_us.add((clock() - start) * 1e6)
             stats.ticks += 1
             k += 1
+            self.next_deadline = t0 + k * period
             self.ticked.set()
             if self._after_tick is not None:
                 self._after_tick()

@@ -15,6 +15,7 @@ ends the process at once, from the kernel, however busy the event loop is.
 from __future__ import annotations
 
 import asyncio
+import functools
 import gc
 import math
 import os
@@ -35,6 +36,7 @@ from cafe.service.control_loop import ControlTask, LoopStats
 from cafe.service.deadline_timer import DeadlineTimer
 from cafe.service.intake import UdpStream, open_udp_socket
 from cafe.service.messages import state_message
+from cafe.service.slack import CostEstimate, SlackGate
 from cafe.teleop.core import TeleopCore, run_tick
 
 SUMMARY_PERIOD = 0.5
@@ -98,6 +100,12 @@ class Service:
         """What the publisher task sends, in order, every 1/vis.rate_hz: add a topic here."""
         if self.scene is not None:  # issue #14: what the perception renderer draws
             self.topics.append((TOPIC_SCENE, self.scene.message))
+        self.slack_gate = SlackGate(
+            self.control.ticked, self.control.slack, lambda: self.control.running, clock=clock
+        )
+        """The publisher's and the status line's jobs run only in a tick's slack
+        (`cafe.service.slack`): they share the control task's thread."""
+        self._costs: dict[str, CostEstimate] = {}
         self.publisher: Publisher | None = None
         self.streams: list[UdpStream] = []
         self.pose_port: int | None = None
@@ -265,23 +273,30 @@ class Service:
             snap, summary, self.stats.missed_ticks, self.counters, seq, t, self.record_toggles
         )
 
-    def publish_once(self) -> None:
-        """Send one message per topic in `self.topics` (30 Hz publisher task): `anchors`,
-        `state` and (simulation only) `scene`."""
+    def _send_topic(self, topic: str, build: MessageBuilder, seq: int, t: float) -> bool:
         assert self.publisher is not None
-        t = time.time()
-        seq = self._pub_seq
-        for topic, build in self.topics:
-            self.publisher.send(topic, build(seq, t), plain=True)
-        self._pub_seq += 1
+        return self.publisher.send(topic, build(seq, t), plain=True)
 
     def loop_summary(self) -> dict[str, float]:
-        """Loop percentiles, recomputed at most every `SUMMARY_PERIOD` seconds."""
-        now = self.clock()
-        if now - self._summary_t > SUMMARY_PERIOD:
-            self._summary = self.stats.summary()
-            self._summary_t = now
+        """Loop percentiles, recomputed at most every `SUMMARY_PERIOD` seconds (the
+        publisher refreshes them in a tick's slack first: `_summary_due`)."""
+        if self._summary_due():
+            self._refresh_summary()
         return self._summary
+
+    def _summary_due(self) -> bool:
+        return self.clock() - self._summary_t > SUMMARY_PERIOD
+
+    def _refresh_summary(self) -> None:
+        self._summary = self.stats.summary()
+        self._summary_t = self.clock()
+
+    async def _in_slack(self, name: str, job: Callable[[], object], patience: float):
+        """Run `job` on this thread right after a tick that leaves room for it."""
+        cost = self._costs.get(name)
+        if cost is None:
+            cost = self._costs[name] = CostEstimate()
+        return await self.slack_gate.run(job, cost, patience)
 
     async def _publish_task(self) -> None:
         period = 1.0 / self.cfg.vis.rate_hz
@@ -294,14 +309,18 @@ class Service:
                 t0, k = self.clock(), 0
                 delay = 0.0
             await asyncio.sleep(max(delay, 0.0))
-            # Run in the slack right after a control tick, not into the next deadline.
-            ticked = self.control.ticked
-            ticked.clear()
-            try:
-                await asyncio.wait_for(ticked.wait(), timeout=period)
-            except TimeoutError:
-                pass  # control not running (start-up/shutdown): publish anyway
-            self.publish_once()
+            # One job per tick's slack, each after a tick that leaves it room, so that no
+            # job runs into the next deadline (docs/service.md, "Work beside the loop");
+            # the round still ends within half a period where no tick leaves room.
+            t = time.time()
+            seq = self._pub_seq
+            patience = 0.5 * period / (len(self.topics) + 1)
+            for topic, build in self.topics:
+                job = functools.partial(self._send_topic, topic, build, seq, t)
+                await self._in_slack(topic, job, patience)
+            self._pub_seq += 1
+            if self._summary_due():  # after the messages: the anchors' timing comes first
+                await self._in_slack("summary", self._refresh_summary, patience)
             sync = getattr(self.hal, "sync_viewer", None)
             if sync is not None:
                 sync()
@@ -332,7 +351,10 @@ class Service:
             try:
                 await asyncio.wait_for(self._stop.wait(), timeout=period)
             except TimeoutError:
-                print(self.status_line(), flush=True)
+                await self._in_slack("status", self._print_status_line, min(0.05, period))
+
+    def _print_status_line(self) -> None:
+        print(self.status_line(), flush=True)
 
     # ------------------------------------------------------------------ main loop
     def add_task(self, coro, name: str) -> asyncio.Task:
