@@ -29,6 +29,16 @@ def pose_datagram(seq: int) -> bytes:
     return encode_native_pose(seq, 0.01 * seq, {"left": hand})
 
 
+class Slack:
+    """The control task's slack before its next deadline, set by the test [s]."""
+
+    def __init__(self) -> None:
+        self.value = float("inf")
+
+    def __call__(self, _now: float) -> float:
+        return self.value
+
+
 @pytest.fixture
 def stream(cfg):
     counters = Counters()
@@ -38,10 +48,11 @@ def stream(cfg):
     s = UdpStream(
         sock,
         pipeline,
-        lambda sample, now: delivered.append(sample.seq),
+        lambda sample, now: delivered.append((sample.seq, now)),
         counters,
         "pose_superseded",
         Clock(),
+        slack=Slack(),
         decode_budget=4,
         keep=6,
         newest_only=True,
@@ -61,6 +72,10 @@ def send(sender, stream, datagrams) -> None:
         sender.sendto(d, ("127.0.0.1", stream.port))
 
 
+def seqs(delivered) -> list[int]:
+    return [seq for seq, _ in delivered]
+
+
 def accounted(c: Counters) -> int:
     return c.pose_ok + c.pose_bad + c.pose_ignored + c.pose_superseded + c.rejected_sources
 
@@ -72,12 +87,12 @@ def test_a_burst_costs_one_budget_and_the_newest_sample_wins(stream):
     # Only `keep` = 6 wait; 34 were pushed out; the budget of 4 decodes the oldest 4 of
     # those 6 and hands on the newest complete one.
     assert c.pose_superseded == 34
-    assert c.pose_ok == 4 and delivered == [38]
+    assert c.pose_ok == 4 and seqs(delivered) == [38]
     assert c.pose_samples_superseded == 3
     s.process()  # same period: the budget is spent, nothing more is decoded
     assert c.pose_ok == 4
     s.new_period()  # the next tick: the last two
-    assert c.pose_ok == 6 and delivered == [38, 40]
+    assert c.pose_ok == 6 and seqs(delivered) == [38, 40]
     assert accounted(c) == 40
 
 
@@ -85,7 +100,7 @@ def test_a_foreign_flood_is_rejected_before_decoding(stream):
     s, c, delivered, (operator, foreign) = stream
     send(operator, s, [pose_datagram(1)])
     s._on_readable()
-    assert delivered == [1]
+    assert seqs(delivered) == [1]
     # Garbage from a second port: refused by the source lock, never decoded (not bad).
     send(foreign, s, [b"\xff" * 200] * 50)
     send(operator, s, [pose_datagram(2)])
@@ -93,8 +108,34 @@ def test_a_foreign_flood_is_rejected_before_decoding(stream):
     s._on_readable()
     assert c.rejected_sources == 50
     assert c.pose_bad == 0 and c.pose_superseded == 0
-    assert delivered == [1, 2]
+    assert seqs(delivered) == [1, 2]
     assert accounted(c) == 52
+
+
+def test_without_slack_for_it_a_datagram_is_decoded_by_the_tick(stream):
+    """A datagram that arrives when the slack before the next tick is shorter than a
+    decode costs waits for the tick (whose start calls `process()`, see
+    `Service._tick`) and keeps its arrival time."""
+    s, c, delivered, (operator, _) = stream
+    send(operator, s, [pose_datagram(1)])
+    s._on_readable()
+    assert seqs(delivered) == [1] and s.decode_cost.samples == 1
+    s.decode_cost.value = 300e-6  # decoding costs 300 µs ...
+    s._slack.value = 250e-6  # ... and only 250 µs are left before the next tick
+    s.clock.t = 20.0
+    send(operator, s, [pose_datagram(2)])
+    s._on_readable()
+    assert seqs(delivered) == [1] and c.pose_ok == 1 and s.deferred == 1  # not decoded
+    assert s.deferred_waiting
+    s.clock.t = 20.0004  # the tick starts
+    s.process()
+    assert seqs(delivered) == [1, 2] and not s.deferred_waiting
+    assert delivered[1][1] == 20.0  # the arrival time, not the decode time
+    s._slack.value = 1e-3  # room again: decoded at once
+    send(operator, s, [pose_datagram(3)])
+    s._on_readable()
+    assert seqs(delivered) == [1, 2, 3] and s.deferred == 1
+    assert accounted(c) == 3
 
 
 def test_bind_errors_name_the_address():
@@ -133,12 +174,12 @@ def test_other_avatars_and_repeats_cost_no_decoding(stream, cfg):
     other[16] = 3  # character id 3
     send(operator, s, [current])
     s._on_readable()
-    assert delivered == [7]
+    assert seqs(delivered) == [7]
     send(operator, s, [bytes(other)] * 30 + [current] * 30 + [mvn_datagrams(8, hands)[0]])
     s.new_period()
     s._on_readable()
     assert c.pose_ignored == 60 and c.pose_superseded == 0
-    assert c.pose_ok == 2 and delivered == [7, 8]
+    assert c.pose_ok == 2 and seqs(delivered) == [7, 8]
     assert accounted(c) == 62
 
 

@@ -31,6 +31,7 @@ from collections.abc import Callable
 
 from cafe.errors import CafeError
 from cafe.io.counters import Counters
+from cafe.service.slack import CostEstimate
 
 DRAIN_CAP = 64
 """Datagrams received per reader wake-up at most (~0.3 ms; then the loop gets control back,
@@ -105,6 +106,7 @@ class UdpStream:
         newest_only: bool = False,
         on_superseded_result: Callable[[], None] | None = None,
         max_datagram: int = 65507,
+        slack: Callable[[float], float] | None = None,
     ) -> None:
         self.sock = sock
         self.pipeline = pipeline
@@ -125,6 +127,15 @@ class UdpStream:
         self.port: int = sock.getsockname()[1]
         self.rcvbuf_bytes: int = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
         """Receive buffer the kernel granted [bytes] (Linux reports twice the usable size)."""
+        self._slack = slack
+        self.decode_cost = CostEstimate()
+        """Recent cost of decoding and delivering one batch [s] (`cafe.service.slack`)."""
+        self.deferred = 0
+        """Batches left for the next tick (its start decodes them, so that it uses them):
+        they arrived when the slack before it was shorter than `decode_cost`, and decoding
+        them then would have made the tick late."""
+        self.deferred_waiting = False
+        """A deferred batch waits (the service's tick decodes it before the controllers)."""
 
     # ----------------------------------------------------------------- lifecycle
     def start(self, loop: asyncio.AbstractEventLoop) -> None:
@@ -148,7 +159,7 @@ class UdpStream:
         keep = self._keep
         bufsize = self._bufsize
         superseded = 0
-        for _ in range(DRAIN_CAP):
+        for _ in range(DRAIN_CAP):  # (datagram, arrival time) pairs
             try:
                 if self._ovfl:
                     data, anc, _flags, addr = sock.recvmsg(bufsize, 64)
@@ -165,14 +176,22 @@ class UdpStream:
             if len(queue) == keep:
                 queue.popleft()
                 superseded += 1
-            queue.append(data)
+            queue.append((data, now))
         if superseded:
             setattr(
                 self.counters,
                 self._superseded_field,
                 getattr(self.counters, self._superseded_field) + superseded,
             )
-        self.process(now)
+        if not queue:
+            return
+        # Decode now only if that cannot delay the next control tick; otherwise at its start
+        # (the service's tick calls `process()`), with the datagrams' own arrival times.
+        if self._slack is None or self._slack(self.clock()) >= self.decode_cost.value:
+            self.process()
+        else:
+            self.deferred += 1
+            self.deferred_waiting = True
 
     def _kernel_drops(self, anc) -> None:
         for level, kind, payload in anc:
@@ -182,27 +201,32 @@ class UdpStream:
                     self.counters.kernel_dropped += total - self._kernel_drops_seen
                     self._kernel_drops_seen = total
 
-    def process(self, now: float | None = None) -> None:
-        """Decode waiting datagrams while the period's budget lasts; hand results on."""
+    def process(self) -> None:
+        """Decode waiting datagrams while the period's budget lasts; hand results on, each
+        with its datagram's arrival time."""
+        self.deferred_waiting = False
         queue = self._queue
         if not queue or self._budget <= 0:
             return
-        now = self.clock() if now is None else now
+        t0 = self.clock()
         decode = self.pipeline.decode
         newest = None
+        newest_t = 0.0
         while queue and self._budget > 0:
             self._budget -= 1
-            result = decode(queue.popleft(), now)
+            data, arrival = queue.popleft()
+            result = decode(data, arrival)
             if not result:
                 continue
             if self._newest_only:
                 if newest is not None and self._on_superseded_result is not None:
                     self._on_superseded_result()
-                newest = result
+                newest, newest_t = result, arrival
             else:
-                self.deliver(result, now)
+                self.deliver(result, arrival)
         if newest is not None:
-            self.deliver(newest, now)
+            self.deliver(newest, newest_t)
+        self.decode_cost.add(self.clock() - t0)
 
     def new_period(self) -> None:
         """A control tick ran: refill the decode budget and decode what waits."""

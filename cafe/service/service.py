@@ -172,6 +172,7 @@ class Service:
                 newest_only=True,
                 on_superseded_result=on_superseded_sample,
                 max_datagram=net.max_datagram,
+                slack=self.control.slack,
             ),
             UdpStream(
                 ctrl_sock,
@@ -183,6 +184,7 @@ class Service:
                 decode_budget=net.decode_budget,
                 keep=CONTROLLER_KEEP,
                 max_datagram=net.max_datagram,
+                slack=self.control.slack,
             ),
         ]
         for stream in self.streams:
@@ -226,6 +228,9 @@ class Service:
     # ------------------------------------------------------------------ control
     def _tick(self) -> None:
         core, stats = self.core, self.stats
+        for stream in self.streams:
+            if stream.deferred_waiting:  # arrived without slack to decode: this tick uses it
+                stream.process()
         _, _, t_command = run_tick(core, self.hal, self.clock(), clock=self.clock)
         stats.compute_us.add(core.compute_s * 1e6)
         for side in ARMS:
