@@ -46,14 +46,26 @@ class HandPose:
             R = np.array(self.R, dtype=np.float64).reshape(3, 3)
         except (TypeError, ValueError) as exc:
             raise InvalidHandPose(f"hand pose has the wrong shape: {exc}") from None
-        if not (np.isfinite(p).all() and np.isfinite(R).all()):
+        # Plain floats, not numpy calls (~1-4 µs each on the 2-core AMD VM): this runs for
+        # every pose datagram on the control thread. A sum is finite iff every entry is
+        # (entries so large that they overflow it are out of range anyway).
+        x, y, z = p.tolist()
+        (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+        if not math.isfinite(x + y + z + a + b + c + d + e + f + g + h + i):
             raise InvalidHandPose("hand pose is not finite")
-        if float(p @ p) > MAX_HAND_DISTANCE**2:
+        if x * x + y * y + z * z > MAX_HAND_DISTANCE**2:
             raise InvalidHandPose(f"hand farther than {MAX_HAND_DISTANCE} m from the shoulder")
-        if (
-            np.abs(R.T @ R - np.eye(3)).max() > ROTATION_TOL
-            or abs(np.linalg.det(R) - 1.0) > ROTATION_TOL
-        ):
+        # RᵀR − I (symmetric: its 6 distinct entries, products of R's columns) and det R.
+        off = (
+            abs(a * a + d * d + g * g - 1.0),
+            abs(b * b + e * e + h * h - 1.0),
+            abs(c * c + f * f + i * i - 1.0),
+            abs(a * b + d * e + g * h),
+            abs(a * c + d * f + g * i),
+            abs(b * c + e * f + h * i),
+        )
+        det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+        if max(off) > ROTATION_TOL or abs(det - 1.0) > ROTATION_TOL:
             raise InvalidHandPose("hand orientation is not a rotation matrix")
         object.__setattr__(self, "p", p)
         object.__setattr__(self, "R", R)

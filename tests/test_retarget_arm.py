@@ -581,6 +581,7 @@ BAD_ROTATIONS = {
     "reflection": np.diag([1.0, 1.0, -1.0]),
     "sheared": np.array([[1.0, 1e-3, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]),
     "nan": np.full((3, 3), np.nan),
+    "infinities_that_cancel": np.array([[np.inf, 0.0, 0.0], [0.0, -np.inf, 0.0], [0, 0, 1.0]]),
 }
 
 
@@ -588,6 +589,33 @@ BAD_ROTATIONS = {
 def test_bad_hand_rotation_cannot_be_built(name):
     with pytest.raises(InvalidHandPose):
         HandPose(np.array([0.3, 0.0, -0.2]), BAD_ROTATIONS[name])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_hand_rotation_check_agrees_with_the_matrix_definition(seed):
+    """Rotations perturbed around the tolerance: `HandPose` accepts exactly those with
+    max|RᵀR − I| ≤ 1e-6 and |det R − 1| ≤ 1e-6 (numpy's reference)."""
+    from scipy.spatial.transform import Rotation
+
+    from cafe.types import ROTATION_TOL
+
+    rng = np.random.default_rng(seed)
+    accepted = 0
+    for k in range(200):
+        R = Rotation.random(random_state=rng.integers(1 << 31)).as_matrix()
+        R = R + rng.standard_normal((3, 3)) * 10.0 ** rng.uniform(-8, -5)
+        ok = (
+            np.abs(R.T @ R - np.eye(3)).max() <= ROTATION_TOL
+            and abs(np.linalg.det(R) - 1.0) <= ROTATION_TOL
+        )
+        try:
+            HandPose(np.array([0.3, 0.0, -0.2]), R)
+            got = True
+        except InvalidHandPose:
+            got = False
+        assert got == ok, (k, np.abs(R.T @ R - np.eye(3)).max(), np.linalg.det(R))
+        accepted += got
+    assert 0 < accepted < 200  # both sides of the tolerance were tried
 
 
 def test_nearly_unit_quaternion_is_renormalised(cfg, derived):

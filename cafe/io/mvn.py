@@ -22,6 +22,7 @@ convention (identity = T-pose, protocol spec §2.6.2) to cafe's hand convention.
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Mapping
 from typing import NamedTuple
@@ -286,13 +287,13 @@ class MvnReassembler:
 
 def _rotation(q: np.ndarray, what: str) -> np.ndarray:
     """Rotation matrix of a wire quaternion [w, x, y, z], re-normalised within tolerance."""
-    n = float(np.sqrt(q @ q))
-    if abs(n - 1.0) >= QUAT_NORM_TOL:
+    w, x, y, z = q.tolist()  # plain floats: cheaper than numpy scalars, once per pose
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not abs(n - 1.0) < QUAT_NORM_TOL:  # (nan fails too)
         raise ProtocolError(f"non-unit {what} quaternion")
     # Four floats, never a 3x3 array: pin.Quaternion(<C-ordered 3x3 ndarray>) keeps ~80 B
     # per call (pinocchio 4.1; the copy to Eigen's column-major layout leaks).
-    w, x, y, z = (float(c) / n for c in q)
-    return pin.Quaternion(w, x, y, z).toRotationMatrix()
+    return pin.Quaternion(w / n, x / n, y / n, z / n).toRotationMatrix()
 
 
 def shoulder_frame_poses(
@@ -336,12 +337,9 @@ def sample_segments(
 ) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """The `wanted` segments of a sample (default: T8, upper arms, hands) as float64
     (position [m], quaternion [w, x, y, z]) pairs."""
-    out = {}
-    for k, sid in enumerate(items["id"].tolist()):
-        if sid in wanted:
-            rec = items[k]
-            out[sid] = (rec["p"].astype(np.float64), rec["q"].astype(np.float64))
-    return out
+    p = items["p"].astype(np.float64)  # two conversions for all items, not two per item
+    q = items["q"].astype(np.float64)
+    return {sid: (p[k], q[k]) for k, sid in enumerate(items["id"].tolist()) if sid in wanted}
 
 
 def mvn_hand_orientation(side: Side, R_sh_hand: np.ndarray) -> np.ndarray:
