@@ -99,7 +99,7 @@ async def _serve(
         print(f"  operator view   {view_proc.url}  (perception process, pid {view_proc.pid})")
     if demo:
         operator = DemoOperator(cfg.network.host, service.pose_port, service.controller_port)
-        service.add_task(operator.run(service.clock), "demo")
+        service.add_task(operator.run(service.clock, service.run_in_slack), "demo")
     try:
         await service.main_loop(duration)
     finally:

@@ -24,6 +24,7 @@ convention (identity = T-pose), so the demo exercises the decoder's conversion.
 from __future__ import annotations
 
 import asyncio
+import functools
 import math
 import socket
 
@@ -38,6 +39,9 @@ PERIOD = 40.0
 """Length of the script before it repeats [s]."""
 POSE_RATE = 60.0
 CONTROLLER_RATE = 50.0
+SLACK_PATIENCE = 0.005
+"""Inside `cafe serve --demo`: how long a sample may wait for a tick's slack [s] (a real
+operator's datagrams jitter by more on a network)."""
 SIGN = {"left": 1.0, "right": -1.0}
 
 T8 = SEG_T8
@@ -223,7 +227,12 @@ class DemoOperator:
         except (BlockingIOError, OSError):
             pass  # a demo datagram lost is like one lost on the wire
 
-    async def run(self, clock) -> None:
+    async def run(self, clock, in_slack=None) -> None:
+        """Send the script in real time from `clock` [s] until cancelled. `in_slack`: run
+        each sample's work as `await in_slack(name, job, patience)` (the service's
+        `Service.run_in_slack`): inside `cafe serve --demo` the operator shares the
+        control task's thread, and building a sample (~0.2 ms) must not delay a tick — a
+        real operator sends from another machine. Each sample keeps its scheduled time."""
         t0 = clock()
         next_pose = next_ctrl = 0.0
         counter = 0
@@ -232,15 +241,29 @@ class DemoOperator:
                 t = clock() - t0
                 if t >= next_pose:
                     counter += 1
-                    for datagram in encode_mvn_pose(counter, int(t * 1000), mvn_segments(t)):
-                        self._send(datagram, self.pose_addr)
-                    self.sent_poses += 1
+                    job = functools.partial(self._send_pose, counter, next_pose)
+                    if in_slack is None:
+                        job()
+                    else:
+                        await in_slack("demo pose", job, SLACK_PATIENCE)
                     next_pose += 1.0 / POSE_RATE
                 if t >= next_ctrl:
-                    self.sent_controller += 1
-                    data = encode_controller(self.sent_controller, t, controller_sample(t))
-                    self._send(data, self.controller_addr)
+                    job = functools.partial(self._send_controller, next_ctrl)
+                    if in_slack is None:
+                        job()
+                    else:
+                        await in_slack("demo controller", job, SLACK_PATIENCE)
                     next_ctrl += 1.0 / CONTROLLER_RATE
                 await asyncio.sleep(max(0.0, min(next_pose, next_ctrl) - (clock() - t0)))
         finally:
             self.close()
+
+    def _send_pose(self, counter: int, t: float) -> None:
+        for datagram in encode_mvn_pose(counter, int(t * 1000), mvn_segments(t)):
+            self._send(datagram, self.pose_addr)
+        self.sent_poses += 1
+
+    def _send_controller(self, t: float) -> None:
+        self.sent_controller += 1
+        data = encode_controller(self.sent_controller, t, controller_sample(t))
+        self._send(data, self.controller_addr)

@@ -296,8 +296,11 @@ class Service:
         self._summary = self.stats.summary()
         self._summary_t = self.clock()
 
-    async def _in_slack(self, name: str, job: Callable[[], object], patience: float):
-        """Run `job` on this thread right after a tick that leaves room for it."""
+    async def run_in_slack(self, name: str, job: Callable[[], object], patience: float):
+        """Run `job()` on the loop thread where the slack before the next tick fits its
+        recent cost (one `CostEstimate` per `name`), at the latest after `patience` [s];
+        returns its result. For any work that shares the loop (publisher, status line,
+        the demo operator)."""
         cost = self._costs.get(name)
         if cost is None:
             cost = self._costs[name] = CostEstimate()
@@ -322,10 +325,10 @@ class Service:
             patience = 0.5 * period / (len(self.topics) + 1)
             for topic, build in self.topics:
                 job = functools.partial(self._send_topic, topic, build, seq, t)
-                await self._in_slack(topic, job, patience)
+                await self.run_in_slack(topic, job, patience)
             self._pub_seq += 1
             if self._summary_due():  # after the messages: the anchors' timing comes first
-                await self._in_slack("summary", self._refresh_summary, patience)
+                await self.run_in_slack("summary", self._refresh_summary, patience)
             sync = getattr(self.hal, "sync_viewer", None)
             if sync is not None:
                 sync()
@@ -356,7 +359,7 @@ class Service:
             try:
                 await asyncio.wait_for(self._stop.wait(), timeout=period)
             except TimeoutError:
-                await self._in_slack("status", self._print_status_line, min(0.05, period))
+                await self.run_in_slack("status", self._print_status_line, min(0.05, period))
 
     def _print_status_line(self) -> None:
         print(self.status_line(), flush=True)
