@@ -8,7 +8,8 @@ arrivals. Reported:
 - control tick lateness p50/p99/max [µs], missed ticks, achieved rate;
 - controller compute per tick (both arms) p50/p99 [µs], OSQP update+solve per arm p50/p99;
 - whole tick (state, controllers, command; the physics too with `--physics tick`, else
-  only the ticks that had to wait for the physics worker: `physics_waits`) p50/p99 [µs];
+  only the ticks that had to wait for the physics worker: `physics_waits`, of which
+  `physics_stolen` found it not yet awake and ran the steps themselves) p50/p99 [µs];
 - pose-datagram arrival → first torque command computed from it p50/p99 [µs];
 - anchors period mean and jitter (std, p99 |error|) as seen by the subscriber [ms];
 - CPU use of the service process and of the operator process [% of one core];
@@ -183,6 +184,7 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
     drain(reset=True)
     missed0, ticks0, fallbacks0 = stats.missed_ticks, stats.ticks, service.qp_fallbacks()
     waits0 = getattr(service.hal, "waits", 0)
+    stolen0 = getattr(service.hal, "stolen", 0)
     gate = service.slack_gate
     gate0 = (gate.runs, gate.deferred, gate.forced)
     counters0 = service.counters.as_dict()
@@ -197,6 +199,7 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
     missed, ticks = stats.missed_ticks - missed0, stats.ticks - ticks0
     fallbacks = service.qp_fallbacks() - fallbacks0
     physics_waits = getattr(service.hal, "waits", 0) - waits0
+    physics_stolen = getattr(service.hal, "stolen", 0) - stolen0
     slack_jobs = {
         k: v - v0
         for k, v, v0 in zip(
@@ -249,6 +252,7 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
         "tick_wait": tick_wait,
         "physics": "worker thread" if hasattr(service.hal, "settle") else "in the tick",
         "physics_waits": physics_waits,
+        "physics_stolen": physics_stolen,
         "slack_jobs": slack_jobs,
     }
 
@@ -284,7 +288,10 @@ def print_table(r: dict) -> None:
     if "tick_wait" in r:
         print(f"  tick wait: {r['tick_wait']}")
     if "physics" in r:
-        print(f"  physics: {r['physics']} ({r['physics_waits']} ticks waited for it)")
+        print(
+            f"  physics: {r['physics']} ({r['physics_waits']} ticks waited for it, "
+            f"{r.get('physics_stolen', 0)} of them ran the steps themselves)"
+        )
     if "slack_jobs" in r:
         j = r["slack_jobs"]
         print(

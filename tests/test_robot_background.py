@@ -50,6 +50,45 @@ def test_same_physics_step_for_step(pair):
     assert bg.read_state().t == pytest.approx(300 * DT)
 
 
+class _Asleep:
+    """A wake-up that does not reach the worker (an idle vCPU that is slow to wake)."""
+
+    def __init__(self, real):
+        self.real = real
+
+    def release(self):
+        pass
+
+    def acquire(self):
+        return self.real.acquire()
+
+
+def test_steps_the_worker_has_not_started_run_in_the_read(pair):
+    """If the worker is not awake when the next tick reads the state, the read runs the
+    steps itself (`stolen`), with the same physics; a wake-up that comes later finds
+    nothing to do, so no step ever runs twice."""
+    sync, bg = pair
+    real = bg._go
+    cmd = RobotCommand()
+    for s in ARMS:
+        cmd.arms[s].tau[:] = 1.0
+    for robot in (sync, bg):
+        robot.read_state()
+        robot.write_command(cmd)
+    bg._go = _Asleep(real)
+    bg.advance(DT)
+    sync.advance(DT)
+    st = bg.read_state()
+    assert bg.stolen == 1 and bg.waits == 1
+    np.testing.assert_array_equal(st.arms["left"].q, sync.read_state().arms["left"].q)
+    bg._go = real
+    real.release()  # the late wake-up of the first advance: nothing is pending
+    bg.advance(DT)  # a normal one: exactly one more step, by the worker or the read
+    sync.advance(DT)
+    assert bg.read_state().t == pytest.approx(2 * DT)
+    np.testing.assert_array_equal(bg.data.qpos, sync.data.qpos)
+
+
 def test_scene_message_waits_for_the_steps(pair):
     """A scene message right after a long advance (500 steps) shows the state after all of
     them: the source settles the worker before it reads `qpos`."""

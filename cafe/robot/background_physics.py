@@ -59,9 +59,15 @@ class BackgroundPhysics(RobotHAL):
         self._loop_policy: tuple[int, int] | None = None
         """(policy, priority) for the worker, read from the loop thread at the first
         `advance()` (after `service.realtime` has been applied)."""
+        self._claim = threading.Lock()
+        self._pending = False
+        """An `advance()` no thread has taken yet (guarded by `_claim`)."""
         self.waits = 0
-        """State reads (the start of a tick) that found the steps still running and waited
-        for them: ticks whose slack was too short for the steps and the GIL hand-over."""
+        """State reads (the start of a tick) that found the steps unfinished: ticks whose
+        slack was too short for the worker's wake-up, the steps and the GIL hand-over."""
+        self.stolen = 0
+        """Of those, the reads that found the steps not even started (the worker not yet
+        awake) and ran them on the calling thread instead of waiting for it."""
 
     # The simulation's own attributes (model, data, ids, cameras, counters): read them
     # only after `settle()`.
@@ -97,8 +103,19 @@ class BackgroundPhysics(RobotHAL):
 
     # --- HAL hot path ---------------------------------------------------------------
     def settle(self) -> None:
-        """Wait until the last `advance()` has finished; re-raise what it raised."""
-        self._done.wait()
+        """Until the last `advance()` has finished; re-raise what it raised. Steps the
+        worker has not started yet run here, on the calling thread: waking an idle
+        (virtual) CPU took up to ms (AMD VM: p50 62 µs, p99 1.8 ms from `advance()` to the
+        worker's first step), longer than the steps themselves (p50 0.2 ms)."""
+        with self._claim:
+            steal, self._pending = self._pending, False
+        if steal:
+            try:
+                self.robot.advance(self._dt)
+            finally:
+                self._done.set()
+        else:
+            self._done.wait()
         if self._error is not None:
             err, self._error = self._error, None
             raise err
@@ -106,6 +123,8 @@ class BackgroundPhysics(RobotHAL):
     def read_state(self) -> RobotState:
         if not self._done.is_set():
             self.waits += 1
+            if self._pending:
+                self.stolen += 1
         self.settle()
         return self.robot.read_state()
 
@@ -124,6 +143,8 @@ class BackgroundPhysics(RobotHAL):
             self._loop_policy = _worker_policy()
         self._dt = dt
         self._done.clear()
+        with self._claim:
+            self._pending = True
         self._go.release()
 
     def _work(self) -> None:
@@ -140,6 +161,10 @@ class BackgroundPhysics(RobotHAL):
                     os.sched_setscheduler(0, policy, os.sched_param(priority))
                 except (OSError, AttributeError):
                     pass  # stays at normal priority
+            with self._claim:
+                take, self._pending = self._pending, False
+            if not take:
+                continue  # settle() ran these steps itself: the wake-up came too late
             try:
                 robot.advance(self._dt)
             except BaseException as exc:  # handed to the loop thread by settle()
