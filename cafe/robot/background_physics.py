@@ -14,7 +14,8 @@ Scheduling: the worker is woken right after the command is written, i.e. about 1
 before the next tick reads the state. When its steps end while the loop spins (holding
 the GIL), the interpreter hands it the GIL within the switch interval (`SWITCH_INTERVAL_S`)
 to finish. A tick that starts before that (an overrun, or a short slack at 1 kHz) waits
-in its state read (`waits` counts these). Waiting for the worker in the slack instead,
+in its state read (`waits` counts these) — or, if the worker has not woken up yet, runs
+the steps itself (`stolen`). Waiting for the worker in the slack instead,
 before the final busy-wait, was measured and dropped: the loop thread then slept in the
 wait and woke late (bench/loop.py, AMD VM, 1 kHz: 18 % missed ticks against 7-10 %
 without it, tick lateness p50 242 µs instead of 0.2).
