@@ -64,15 +64,18 @@ def _matmul(A, B, out):
 
 
 @njit(cache=True, fastmath=False, nogil=True)
-def _spd_solve(A, B, X):
-    """X = A⁻¹ B for a symmetric positive-definite `A` (Cholesky A = L Lᵀ, plain loops;
-    `A` is left unchanged). Used on J Jᵀ + λ²I, positive definite for λ > 0."""
+def cholesky_lower(A, L) -> bool:
+    """A = L Lᵀ with `L` lower triangular (written in place, plain loops; `A` unchanged).
+    False (L incomplete) when `A` is not positive definite."""
     n = A.shape[0]
-    L = np.zeros((n, n))
     for j in range(n):
+        for i in range(j):
+            L[i, j] = 0.0
         s = A[j, j]
         for k in range(j):
             s -= L[j, k] * L[j, k]
+        if not s > 0.0:
+            return False
         d = np.sqrt(s)
         L[j, j] = d
         for i in range(j + 1, n):
@@ -80,6 +83,16 @@ def _spd_solve(A, B, X):
             for k in range(j):
                 s -= L[i, k] * L[j, k]
             L[i, j] = s / d
+    return True
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def _spd_solve(A, B, X):
+    """X = A⁻¹ B for a symmetric positive-definite `A` (`cholesky_lower`, then two
+    triangular solves). Used on J Jᵀ + λ²I, positive definite for λ > 0."""
+    n = A.shape[0]
+    L = np.empty((n, n))
+    cholesky_lower(A, L)
     for col in range(B.shape[1]):
         for i in range(n):  # L y = b
             s = B[i, col]

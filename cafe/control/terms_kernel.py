@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cafe.control.qp_kernel import njit
+from cafe.control.qp_kernel import cholesky_lower, njit
 
 # Offsets into ModelTerms' packed output buffer.
 M_AT, MINV_AT, H_AT, G_AT, J_AT, BIAS_AT, P_AT, R_AT, V_AT, SIZE = (
@@ -59,20 +59,9 @@ def terms_values(dM, dJ, nle, g, oMi, v, a, frame, parent, qd, out):
         out[H_AT + r] = nle[r]
         out[G_AT + r] = g[r]
     # Cholesky M = L Lᵀ, then M⁻¹ = L⁻ᵀ L⁻¹ (L⁻¹ is lower triangular).
-    L = np.zeros((n, n))
-    for j in range(n):
-        s = M[j, j]
-        for k in range(j):
-            s -= L[j, k] * L[j, k]
-        if not s > 0.0:
-            return False
-        d = np.sqrt(s)
-        L[j, j] = d
-        for i in range(j + 1, n):
-            s = M[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            L[i, j] = s / d
+    L = np.empty((n, n))
+    if not cholesky_lower(M, L):
+        return False
     W = np.zeros((n, n))  # L⁻¹
     for j in range(n):
         W[j, j] = 1.0 / L[j, j]
