@@ -12,7 +12,10 @@ after every control tick and refills it); a datagram pushed out of the full queu
 newer one is counted as superseded. Of the complete samples decoded in one batch only the
 newest is handed on (pose stream). So whatever arrives, a stream costs at most
 `DRAIN_CAP` receives per wake-up and `decode_budget` decodes per period, and under a
-flood the newest input wins.
+flood the newest input wins. With a `slack` (the control task's, `ControlTask.slack`) a
+batch is decoded on arrival only if the time left before the next tick fits the recent
+cost of a decode (`decode_cost`); otherwise it waits, with its arrival time, for the
+service's next tick, which decodes it first (`deferred`, `deferred_waiting`).
 
 The streams know nothing of the service: they get the pipeline (`cafe.io.intake`) and a
 callback `deliver(result, now)`. Kernel drops are read from Linux's SO_RXQ_OVFL
