@@ -206,6 +206,11 @@ def controller_sample(t: float) -> dict[str, ControllerRaw]:
     return sides
 
 
+async def _at_once(_name: str, job, _patience: float):
+    """`DemoOperator.run`'s `in_slack` outside the service: run the job now."""
+    return job()
+
+
 class DemoOperator:
     """Sends the scripted operator's datagrams to the service over real UDP sockets."""
 
@@ -233,6 +238,7 @@ class DemoOperator:
         `Service.run_in_slack`): inside `cafe serve --demo` the operator shares the
         control task's thread, and building a sample (~0.2 ms) must not delay a tick — a
         real operator sends from another machine. Each sample keeps its scheduled time."""
+        in_slack = _at_once if in_slack is None else in_slack
         t0 = clock()
         next_pose = next_ctrl = 0.0
         counter = 0
@@ -241,18 +247,18 @@ class DemoOperator:
                 t = clock() - t0
                 if t >= next_pose:
                     counter += 1
-                    job = functools.partial(self._send_pose, counter, next_pose)
-                    if in_slack is None:
-                        job()
-                    else:
-                        await in_slack("demo pose", job, SLACK_PATIENCE)
+                    await in_slack(
+                        "demo pose",
+                        functools.partial(self._send_pose, counter, next_pose),
+                        SLACK_PATIENCE,
+                    )
                     next_pose += 1.0 / POSE_RATE
                 if t >= next_ctrl:
-                    job = functools.partial(self._send_controller, next_ctrl)
-                    if in_slack is None:
-                        job()
-                    else:
-                        await in_slack("demo controller", job, SLACK_PATIENCE)
+                    await in_slack(
+                        "demo controller",
+                        functools.partial(self._send_controller, next_ctrl),
+                        SLACK_PATIENCE,
+                    )
                     next_ctrl += 1.0 / CONTROLLER_RATE
                 await asyncio.sleep(max(0.0, min(next_pose, next_ctrl) - (clock() - t0)))
         finally:

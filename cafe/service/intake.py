@@ -137,8 +137,6 @@ class UdpStream:
         """Batches left for the next tick (its start decodes them, so that it uses them):
         they arrived when the slack before it was shorter than `decode_cost`, and decoding
         them then would have made the tick late."""
-        self.deferred_waiting = False
-        """A deferred batch waits (the service's tick decodes it before the controllers)."""
 
     # ----------------------------------------------------------------- lifecycle
     def start(self, loop: asyncio.AbstractEventLoop) -> None:
@@ -194,7 +192,6 @@ class UdpStream:
             self.process()
         else:
             self.deferred += 1
-            self.deferred_waiting = True
 
     def _kernel_drops(self, anc) -> None:
         for level, kind, payload in anc:
@@ -207,7 +204,6 @@ class UdpStream:
     def process(self) -> None:
         """Decode waiting datagrams while the period's budget lasts; hand results on, each
         with its datagram's arrival time."""
-        self.deferred_waiting = False
         queue = self._queue
         if not queue or self._budget <= 0:
             return
@@ -230,6 +226,12 @@ class UdpStream:
         if newest is not None:
             self.deliver(newest, newest_t)
         self.decode_cost.add(self.clock() - t0)
+
+    @property
+    def deferred_waiting(self) -> bool:
+        """Datagrams wait that this period's budget may still decode (the service's tick
+        decodes them before the controllers: they arrived without slack for it)."""
+        return bool(self._queue) and self._budget > 0
 
     def new_period(self) -> None:
         """A control tick ran: refill the decode budget and decode what waits."""

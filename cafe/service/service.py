@@ -103,8 +103,8 @@ class Service:
         self.slack_gate = SlackGate(
             self.control.ticked, self.control.slack, lambda: self.control.running, clock=clock
         )
-        """The publisher's and the status line's jobs run only in a tick's slack
-        (`cafe.service.slack`): they share the control task's thread."""
+        """The publisher's, the status line's and the demo operator's jobs run only in a
+        tick's slack (`cafe.service.slack`): they share the control task's thread."""
         self._costs: dict[str, CostEstimate] = {}
         self.publisher: Publisher | None = None
         self.streams: list[UdpStream] = []
@@ -317,9 +317,9 @@ class Service:
                 t0, k = self.clock(), 0
                 delay = 0.0
             await asyncio.sleep(max(delay, 0.0))
-            # One job per tick's slack, each after a tick that leaves it room, so that no
-            # job runs into the next deadline (docs/service.md, "Work beside the loop");
-            # the round still ends within half a period where no tick leaves room.
+            # Each message is a job that runs only where the slack before the next tick
+            # fits it, back to back while it lasts (docs/service.md, "Work beside the
+            # loop"); the round still ends within half a period where no tick leaves room.
             t = time.time()
             seq = self._pub_seq
             patience = 0.5 * period / (len(self.topics) + 1)

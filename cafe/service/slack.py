@@ -1,7 +1,7 @@
 """Work that shares the control thread runs only where it fits before the next deadline.
 
-The publisher's jobs (the loop summary, then each topic's message: build, JSON encode,
-send) cost 2–150 µs hot and up to ~1.3 ms at a cold cache on the 2-core AMD VM, all on
+The publisher's jobs (each topic's message: build, JSON encode, send; then the loop
+summary) cost 2–150 µs hot and up to ~1.3 ms at a cold cache on the 2-core AMD VM, all on
 the control task's thread. Run right after a tick they still overran the next deadline
 whenever that tick was long (500 Hz), and at 1 kHz on every publish (~3 % of ticks = 30 Hz
 / 1 kHz: the missed ticks measured there). So each job runs only while the slack — the
