@@ -146,9 +146,17 @@ try:
     os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(30))
 except PermissionError:
     print("not-permitted"); sys.exit(0)
-bg.advance(0.002)  # reads the loop's policy; the worker applies it before stepping
-bg.settle()
+bg.advance(0.002)  # reads the loop's policy; the worker applies it when it wakes
+bg.settle()  # may run the steps itself if the worker is not awake yet (`stolen`)
 tid = bg._thread.native_id
+# The worker wakes for this advance in any case: wait for that, however slow the machine
+# (a bound against hanging, not a speed limit: a worker that never applies it fails).
+import time
+give_up = time.monotonic() + 60.0
+while (os.sched_getscheduler(tid) & ~os.SCHED_RESET_ON_FORK) != os.SCHED_FIFO:
+    if time.monotonic() > give_up:
+        break
+    time.sleep(0.001)
 os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 print(os.sched_getscheduler(tid) & ~os.SCHED_RESET_ON_FORK, os.sched_getparam(tid).sched_priority)
 bg.stop()
