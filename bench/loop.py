@@ -14,7 +14,10 @@ arrivals. Reported:
 - anchors period mean and jitter (std, p99 |error|) as seen by the subscriber [ms];
 - CPU use of the service process and of the operator process [% of one core];
 - the publisher's jobs (summary, one per topic): how many ran, how many ticks they were
-  deferred for want of slack, how many ran without room (`slack_jobs`).
+  deferred for want of slack, how many ran without room (`slack_jobs`);
+- every tick more than 100 µs late, by cause (`late_ticks`, `cafe.service.late_ticks`):
+  the machine (a late wake-up, preempted), another thread (blocked), the loop's own work
+  (the previous tick overran, a job or decode ran over the deadline, by name).
 
 `--load N` runs N competitor processes (`python -c "while True: pass"`) beside the service
 from before the warm-up until the end of the measured time, so numbers under load are
@@ -182,6 +185,7 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
     main = asyncio.get_running_loop().create_task(service.main_loop())
     await asyncio.sleep(warmup)
     drain(reset=True)
+    stats.late.reset()
     missed0, ticks0, fallbacks0 = stats.missed_ticks, stats.ticks, service.qp_fallbacks()
     waits0 = getattr(service.hal, "waits", 0)
     stolen0 = getattr(service.hal, "stolen", 0)
@@ -210,6 +214,7 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
         )
     }
     counters = {k: v - counters0[k] for k, v in service.counters.as_dict().items()}
+    late_ticks = stats.late.as_dict()
     service.request_stop()
     await main
     op = parent.recv() if parent.poll(30) else {}
@@ -254,6 +259,7 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
         "physics_waits": physics_waits,
         "physics_stolen": physics_stolen,
         "slack_jobs": slack_jobs,
+        "late_ticks": late_ticks,
     }
 
 
@@ -298,6 +304,10 @@ def print_table(r: dict) -> None:
             f"  publisher jobs: {j['runs']} run in a tick's slack, {j['deferred']} ticks "
             f"deferred, {j['forced']} forced (no room within their patience)"
         )
+    if "late_ticks" in r:
+        from cafe.service.late_ticks import describe
+
+        print(f"  late ticks: {describe(r['late_ticks'])}")
     print(f"  {'':<34} {'p50':>9} {'p99':>9} {'max':>9}")
     row("tick lateness", r["lateness_us"])
     row("control compute, both arms", r["compute_both_arms_us"])

@@ -106,6 +106,7 @@ async def _serve(
         if view_proc is not None:
             await view_proc.stop()
     print(service.status_line(), flush=True)
+    print(f"cafe: {service.stats.late.line()}", flush=True)
     print("cafe: stopped (arms held)", flush=True)
     return service.exit_code
 

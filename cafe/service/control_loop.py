@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 from cafe import ARMS
 from cafe.service.deadline_timer import DeadlineTimer
+from cafe.service.late_ticks import LateTickLog
 from cafe.service.stats import RateMeter, RollingStats
 
 
@@ -49,6 +50,8 @@ class LoopStats:
     )
     """OSQP update (values, refactorisation) + solve per arm per tick [µs]."""
     rate: RateMeter = field(default_factory=lambda: RateMeter(1000))
+    late: LateTickLog = field(default_factory=LateTickLog)
+    """Ticks more than 100 µs late, each attributed to a cause (`cafe.service.late_ticks`)."""
     ticks: int = 0
     missed_ticks: int = 0
 
@@ -95,6 +98,8 @@ class ControlTask:
         self.stats = stats
         self.spin_window = spin_window
         self.hard_spin = hard_spin
+        stats.late.hard_spin = hard_spin
+        stats.late.period = self.period
         self.timer_lead = min(0.0008, 0.4 * self.period) if timer_lead is None else timer_lead
         """How long before a deadline the timerfd wakes the task [s]: the wake-up latency
         of an idle (virtual) CPU and the loop's other callbacks fit in it, and the task then
@@ -147,6 +152,7 @@ class ControlTask:
         t0 = clock()
         k = 0
         lead = self.spin_window if timer is None else self.timer_lead
+        late_log = stats.late
         while self._running:
             deadline = t0 + k * period
             remaining = deadline - clock()
@@ -156,6 +162,7 @@ class ControlTask:
                     await asyncio.sleep(remaining - lead)
                 else:
                     await timer.sleep_until(deadline - lead)
+                late_log.woke(clock())
                 yielded = True
             # Bounded spin: at most spin_window, yielding to the event loop each turn, except
             # for the last `hard_spin` before the deadline: a callback that starts there
@@ -168,25 +175,30 @@ class ControlTask:
                 # Behind schedule (ticks longer than the period on a loaded machine): still
                 # give the loop one turn per tick, so intake and publisher never starve.
                 await asyncio.sleep(0)
+            late_log.spinning(clock())
             while clock() < deadline:
                 pass
             if not self._running:
                 break
             start = clock()
             late = start - deadline
+            skipped = 0
             if late > period:
                 # More than a period late: skip the overdue deadlines, count them.
                 skipped = int(late / period)
                 stats.missed_ticks += skipped
                 k += skipped
-                late -= skipped * period
+            late_log.tick_start(deadline, start, skipped)  # if late, why (before the tick)
+            late -= skipped * period
             stats.lateness_us.add(late * 1e6)
             stats.rate.tick(start)
             if self._is_coro:
                 await self._tick()
             else:
                 self._tick()
-            stats.tick_us.add((clock() - start) * 1e6)
+            end = clock()
+            late_log.tick_end(end)
+            stats.tick_us.add((end - start) * 1e6)
             stats.ticks += 1
             k += 1
             self.next_deadline = t0 + k * period

@@ -93,6 +93,9 @@ class UdpStream:
         max_datagram: `network.max_datagram` [bytes]; one byte more is received, so a
             longer datagram arrives truncated, one byte too long, and is counted as
             oversized by the decoder (no 64 KiB buffer per receive).
+        slack: `ControlTask.slack`: decode on arrival only where it fits before the tick.
+        name, activity: told `activity(name, start, end)` of every receive and decode
+            (`LateTickLog.activity`: which work made a tick late).
     """
 
     def __init__(
@@ -110,6 +113,8 @@ class UdpStream:
         on_superseded_result: Callable[[], None] | None = None,
         max_datagram: int = 65507,
         slack: Callable[[float], float] | None = None,
+        name: str = "datagrams",
+        activity: Callable[[str, float, float], None] | None = None,
     ) -> None:
         self.sock = sock
         self.pipeline = pipeline
@@ -131,6 +136,8 @@ class UdpStream:
         self.rcvbuf_bytes: int = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
         """Receive buffer the kernel granted [bytes] (Linux reports twice the usable size)."""
         self._slack = slack
+        self.name = name
+        self._activity = activity
         self.decode_cost = CostEstimate()
         """Recent cost of decoding and delivering one batch [s] (`cafe.service.slack`)."""
         self.deferred = 0
@@ -153,6 +160,11 @@ class UdpStream:
     # ----------------------------------------------------------------- hot path
     def _on_readable(self) -> None:
         now = self.clock()
+        self._receive(now)
+        if self._activity is not None:
+            self._activity(self.name, now, self.clock())
+
+    def _receive(self, now: float) -> None:
         sock = self.sock
         admit = self.pipeline.admit
         prefilter = getattr(self.pipeline, "prefilter", None)
@@ -225,7 +237,10 @@ class UdpStream:
                 self.deliver(result, arrival)
         if newest is not None:
             self.deliver(newest, newest_t)
-        self.decode_cost.add(self.clock() - t0)
+        t1 = self.clock()
+        self.decode_cost.add(t1 - t0)
+        if self._activity is not None:
+            self._activity(self.name, t0, t1)
 
     @property
     def deferred_waiting(self) -> bool:

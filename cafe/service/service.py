@@ -101,7 +101,11 @@ class Service:
         if self.scene is not None:  # issue #14: what the perception renderer draws
             self.topics.append((TOPIC_SCENE, self.scene.message))
         self.slack_gate = SlackGate(
-            self.control.ticked, self.control.slack, lambda: self.control.running, clock=clock
+            self.control.ticked,
+            self.control.slack,
+            lambda: self.control.running,
+            clock=clock,
+            activity=self.stats.late.activity,
         )
         """The publisher's, the status line's and the demo operator's jobs run only in a
         tick's slack (`cafe.service.slack`): they share the control task's thread."""
@@ -173,6 +177,8 @@ class Service:
                 on_superseded_result=on_superseded_sample,
                 max_datagram=net.max_datagram,
                 slack=self.control.slack,
+                name="pose datagrams",
+                activity=self.stats.late.activity,
             ),
             UdpStream(
                 ctrl_sock,
@@ -185,6 +191,8 @@ class Service:
                 keep=CONTROLLER_KEEP,
                 max_datagram=net.max_datagram,
                 slack=self.control.slack,
+                name="controller datagrams",
+                activity=self.stats.late.activity,
             ),
         ]
         for stream in self.streams:
@@ -304,7 +312,7 @@ class Service:
         cost = self._costs.get(name)
         if cost is None:
             cost = self._costs[name] = CostEstimate()
-        return await self.slack_gate.run(job, cost, patience)
+        return await self.slack_gate.run(job, cost, patience, name)
 
     async def _publish_task(self) -> None:
         period = 1.0 / self.cfg.vis.rate_hz
@@ -413,6 +421,7 @@ def print_banner(service: Service, demo: bool) -> None:
     cfg = service.cfg
     net = cfg.network
     rcvbuf = ", ".join(f"{s.rcvbuf_bytes // 1024} KiB" for s in service.streams)
+    who = "built-in demo" if demo else "waiting for datagrams"
     print(
         f"cafe serve — robot {cfg.robot.name} ({cfg.robot.backend}), mode {cfg.retarget.mode}, "
         f"layout {cfg.vis.layout}, control {cfg.control.rate_hz:.0f} Hz\n"
@@ -420,7 +429,7 @@ def print_banner(service: Service, demo: bool) -> None:
         f"  controller UDP  {net.host}:{service.controller_port}  (receive buffers {rcvbuf})\n"
         f"  ZeroMQ PUB      {net.zmq_pub}  (topics: "
         f"{', '.join(topic for topic, _ in service.topics)} @ {cfg.vis.rate_hz:.0f} Hz)\n"
-        f"  operator        {'built-in demo' if demo else 'waiting for datagrams'}; "
+        f"  operator        {who}; "
         f"press {cfg.controller.engage_toggle} (B/Y) to engage an arm; Ctrl-C stops",
         file=sys.stdout,
         flush=True,

@@ -55,11 +55,15 @@ class SlackGate:
         running: Callable[[], bool],
         *,
         clock: Callable[[], float] = time.perf_counter,
+        activity: Callable[[str, float, float], None] | None = None,
     ) -> None:
         self.ticked = ticked
         self.slack = slack
         self.running = running
         self.clock = clock
+        self.activity = activity
+        """Told `(name, start, end)` of every job (`LateTickLog.activity`: which job made a
+        tick late)."""
         self.runs = 0
         self.deferred = 0
         self.forced = 0
@@ -84,11 +88,16 @@ class SlackGate:
             ticked = True
         self.runs += 1
 
-    async def run(self, job: Callable[[], object], cost: CostEstimate, patience: float):
+    async def run(
+        self, job: Callable[[], object], cost: CostEstimate, patience: float, name: str = "job"
+    ):
         """`wait`, then run `job()` and record its duration in `cost`; returns its result."""
         await self.wait(cost, patience)
         t0 = self.clock()
         try:
             return job()
         finally:
-            cost.add(self.clock() - t0)
+            t1 = self.clock()
+            cost.add(t1 - t0)
+            if self.activity is not None:
+                self.activity(name, t0, t1)
