@@ -18,20 +18,12 @@ import os
 import signal
 import sys
 
+from cafe.child_process import avoid_cpu
 from cafe.config import CafeConfig, load_config
 from cafe.errors import CafeError, ConfigError
 from cafe.perception.priority import lower_priority
 from cafe.perception.process import PerceptionProcess
 from cafe.perception.sources import CameraSource, MujocoRenderSource
-
-
-def _avoid_cpu(cpu: int | None) -> None:
-    """Keep off the CPU the control loop is pinned to (`service.cpu`), if others exist."""
-    if cpu is None or not hasattr(os, "sched_setaffinity"):
-        return
-    allowed = os.sched_getaffinity(0) - {cpu}
-    if allowed:
-        os.sched_setaffinity(0, allowed)
 
 
 def make_source(cfg: CafeConfig) -> CameraSource:
@@ -150,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = load_config(args.config)
         if args.nice is None:
             lower_priority(cfg.vis.stream.nice)  # before any thread exists: threads inherit it
-        _avoid_cpu(getattr(cfg.service, "cpu", None))
+        avoid_cpu(getattr(cfg.service, "cpu", None))
         record = None
         if args.record:
             record = (args.record, args.task or "teleoperation demonstration", args.auto)

@@ -57,7 +57,7 @@ async def _serve(
 ) -> int:
     from cafe.io.zmq_pub import PublisherError
     from cafe.perception.launch import ViewProcess, view_wanted
-    from cafe.service.demo import DemoOperator
+    from cafe.service.demo_process import DemoProcess
     from cafe.service.service import Service, print_banner
 
     service = Service(cfg, viewer=viewer)
@@ -81,6 +81,15 @@ async def _serve(
         view_proc = ViewProcess(cfg, service.publisher.endpoint, extra)
         view_proc.start()
         service.add_task(view_proc.stop_with(), "view")  # SIGTERM when the shutdown starts
+    # The scripted operator in a process of its own, as a real one sends from elsewhere.
+    demo_proc = None
+    if demo:
+        net = cfg.network
+        demo_proc = DemoProcess(
+            net.host, service.pose_port, service.controller_port, cfg.service.cpu
+        )
+        demo_proc.start()
+        service.add_task(demo_proc.stop_with(), "demo")
     # The loop thread is this one: it gets the priority and the pinning; threads started
     # so far (ZeroMQ's I/O thread) and later keep normal priority.
     rt = apply_realtime(cfg.service.realtime, cfg.service.rt_priority, cfg.service.cpu)
@@ -97,14 +106,12 @@ async def _serve(
         print(f"  physics         MuJoCo steps {where} (robot.sim.background)", flush=True)
     if view_proc is not None:
         print(f"  operator view   {view_proc.url}  (perception process, pid {view_proc.pid})")
-    if demo:
-        operator = DemoOperator(cfg.network.host, service.pose_port, service.controller_port)
-        service.add_task(operator.run(service.clock, service.run_in_slack), "demo")
     try:
         await service.main_loop(duration)
     finally:
-        if view_proc is not None:
-            await view_proc.stop()
+        for child in (demo_proc, view_proc):
+            if child is not None:
+                await child.stop()
     print(service.status_line(), flush=True)
     print(f"cafe: {service.stats.late.line()}", flush=True)
     print("cafe: stopped (arms held)", flush=True)

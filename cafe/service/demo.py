@@ -2,7 +2,9 @@
 
 It sends real datagrams to the service's UDP ports — Xsens MVN type-02 poses at 60 Hz and
 controller JSON at 50 Hz — exactly as a VR rig would, so a newcomer sees the whole chain
-work. The script (40 s, looping):
+work; `cafe serve --demo` runs it as a process of its own (`python -m cafe.service.demo`,
+`cafe.service.demo_process`), as a real operator sends from another machine. The script
+(40 s, looping):
 
 | t [s]     | what the operator does                                                  |
 |-----------|-------------------------------------------------------------------------|
@@ -23,15 +25,19 @@ convention (identity = T-pose), so the demo exercises the decoder's conversion.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
-import functools
 import math
+import os
+import signal
 import socket
+import time
 
 import numpy as np
 import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
+from cafe.child_process import avoid_cpu
 from cafe.io.controller import ControllerRaw, encode_controller
 from cafe.io.mvn import FOREARM, HAND, SEG_T8, UPPER_ARM, encode_mvn_pose, mvn_hand_orientation
 
@@ -39,9 +45,6 @@ PERIOD = 40.0
 """Length of the script before it repeats [s]."""
 POSE_RATE = 60.0
 CONTROLLER_RATE = 50.0
-SLACK_PATIENCE = 0.005
-"""Inside `cafe serve --demo`: how long a sample may wait for a tick's slack [s] (a real
-operator's datagrams jitter by more on a network)."""
 SIGN = {"left": 1.0, "right": -1.0}
 
 T8 = SEG_T8
@@ -206,11 +209,6 @@ def controller_sample(t: float) -> dict[str, ControllerRaw]:
     return sides
 
 
-async def _at_once(_name: str, job, _patience: float):
-    """`DemoOperator.run`'s `in_slack` outside the service: run the job now."""
-    return job()
-
-
 class DemoOperator:
     """Sends the scripted operator's datagrams to the service over real UDP sockets."""
 
@@ -232,13 +230,9 @@ class DemoOperator:
         except (BlockingIOError, OSError):
             pass  # a demo datagram lost is like one lost on the wire
 
-    async def run(self, clock, in_slack=None) -> None:
-        """Send the script in real time from `clock` [s] until cancelled. `in_slack`: run
-        each sample's work as `await in_slack(name, job, patience)` (the service's
-        `Service.run_in_slack`): inside `cafe serve --demo` the operator shares the
-        control task's thread, and building a sample (~0.2 ms) must not delay a tick — a
-        real operator sends from another machine. Each sample keeps its scheduled time."""
-        in_slack = _at_once if in_slack is None else in_slack
+    async def run(self, clock) -> None:
+        """Send the script in real time from `clock` [s] until cancelled; each sample keeps
+        its scheduled time."""
         t0 = clock()
         next_pose = next_ctrl = 0.0
         counter = 0
@@ -247,18 +241,10 @@ class DemoOperator:
                 t = clock() - t0
                 if t >= next_pose:
                     counter += 1
-                    await in_slack(
-                        "demo pose",
-                        functools.partial(self._send_pose, counter, next_pose),
-                        SLACK_PATIENCE,
-                    )
+                    self._send_pose(counter, next_pose)
                     next_pose += 1.0 / POSE_RATE
                 if t >= next_ctrl:
-                    await in_slack(
-                        "demo controller",
-                        functools.partial(self._send_controller, next_ctrl),
-                        SLACK_PATIENCE,
-                    )
+                    self._send_controller(next_ctrl)
                     next_ctrl += 1.0 / CONTROLLER_RATE
                 await asyncio.sleep(max(0.0, min(next_pose, next_ctrl) - (clock() - t0)))
         finally:
@@ -273,3 +259,47 @@ class DemoOperator:
         self.sent_controller += 1
         data = encode_controller(self.sent_controller, t, controller_sample(t))
         self._send(data, self.controller_addr)
+
+
+async def _serve(host: str, pose_port: int, controller_port: int, parent_pid: int | None):
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    loop.add_signal_handler(signal.SIGTERM, stop.set)
+    if parent_pid is None:
+        loop.add_signal_handler(signal.SIGINT, stop.set)
+    else:  # started by `cafe serve --demo`: the terminal's Ctrl-C is the service's
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    task = loop.create_task(DemoOperator(host, pose_port, controller_port).run(time.perf_counter))
+    while not stop.is_set() and not task.done():
+        try:
+            await asyncio.wait_for(stop.wait(), timeout=0.2)
+        except TimeoutError:
+            if parent_pid is not None and os.getppid() != parent_pid:
+                break  # the service is gone
+    task.cancel()
+    await asyncio.gather(task, return_exceptions=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m cafe.service.demo`: the scripted operator as a process of its own (how
+    `cafe serve --demo` runs it: `cafe.service.demo_process`)."""
+    parser = argparse.ArgumentParser(prog="python -m cafe.service.demo", description=__doc__)
+    parser.add_argument("--host", default="127.0.0.1", help="the service's UDP host")
+    parser.add_argument("--pose-port", type=int, required=True)
+    parser.add_argument("--controller-port", type=int, required=True)
+    parser.add_argument("--parent-pid", type=int, default=None, help="exit when it exits")
+    parser.add_argument("--avoid-cpu", type=int, default=None, help="keep off this CPU")
+    args = parser.parse_args(argv)
+    avoid_cpu(args.avoid_cpu)
+    try:
+        import uvloop
+    except ImportError:  # pragma: no cover - uvloop is a dependency
+        run = asyncio.run
+    else:
+        run = uvloop.run
+    run(_serve(args.host, args.pose_port, args.controller_port, args.parent_pid))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

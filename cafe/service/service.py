@@ -421,7 +421,7 @@ def print_banner(service: Service, demo: bool) -> None:
     cfg = service.cfg
     net = cfg.network
     rcvbuf = ", ".join(f"{s.rcvbuf_bytes // 1024} KiB" for s in service.streams)
-    who = "built-in demo" if demo else "waiting for datagrams"
+    who = "built-in demo (a process of its own)" if demo else "waiting for datagrams"
     print(
         f"cafe serve — robot {cfg.robot.name} ({cfg.robot.backend}), mode {cfg.retarget.mode}, "
         f"layout {cfg.vis.layout}, control {cfg.control.rate_hz:.0f} Hz\n"

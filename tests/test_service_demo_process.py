@@ -1,0 +1,57 @@
+"""`cafe serve --demo`'s scripted operator as a process of its own (`DemoProcess`):
+real datagrams on real loopback sockets, Ctrl-C left to the service, SIGTERM stops it."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import time
+
+import pytest
+
+from cafe.io import mvn
+from cafe.io.controller import decode_controller
+from cafe.service.demo_process import DemoProcess
+
+
+def udp_socket() -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    s.settimeout(30.0)  # the child imports numpy/pinocchio first: generous on a slow VM
+    return s
+
+
+@pytest.fixture
+def demo():
+    pose, ctrl = udp_socket(), udp_socket()
+    proc = DemoProcess("127.0.0.1", pose.getsockname()[1], ctrl.getsockname()[1])
+    proc.start()
+    yield proc, pose, ctrl
+    proc.stop_blocking()
+    pose.close()
+    ctrl.close()
+
+
+def test_it_sends_the_script_and_ignores_ctrl_c_until_the_service_stops_it(demo):
+    proc, pose, ctrl = demo
+    data, _ = pose.recvfrom(65536)
+    dgram = mvn.decode_mvn_datagram(data)  # an MVN pose datagram (type 02)
+    assert isinstance(dgram, mvn.MvnDatagram) and dgram.header.message_type == b"02"
+    data, _ = ctrl.recvfrom(65536)
+    assert decode_controller(data).seq >= 1
+    # The terminal's Ctrl-C reaches the whole session: the service handles it, the demo
+    # keeps sending until the service's shutdown stops it.
+    os.kill(proc.pid, signal.SIGINT)
+    t = time.monotonic()
+    while time.monotonic() - t < 0.5:  # drain what was sent before the signal
+        pose.settimeout(0.5)
+        try:
+            pose.recvfrom(65536)
+        except TimeoutError:
+            break
+    pose.settimeout(30.0)
+    assert pose.recvfrom(65536)[0][:6] == b"MXTP02"
+    assert proc.running()
+    assert proc.stop_blocking() == 0  # SIGTERM: a clean exit, not a kill
+    assert not proc.running()
