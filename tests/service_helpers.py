@@ -21,6 +21,15 @@ from cafe.service.demo import HAND, P_T8_SHOULDER, T8, UPPER_ARM
 from cafe.service.service import Service
 
 
+async def run_for(task, ticks: int) -> None:
+    """Run a `ControlTask` until it has ticked `ticks` times, then stop it."""
+    runner = asyncio.ensure_future(task.run())
+    while task.stats.ticks < ticks:
+        await asyncio.sleep(0.001)
+    task.stop()
+    await runner
+
+
 def loopback_config(cfg, **sections):
     """The shipped config on free loopback ports (UDP port 0, ZeroMQ port *)."""
     data = cfg.model_dump(mode="json")

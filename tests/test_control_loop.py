@@ -11,14 +11,7 @@ import pytest
 
 from cafe.service.control_loop import ControlTask, LoopStats
 from cafe.service.deadline_timer import DeadlineTimer
-
-
-async def run_for(task: ControlTask, ticks: int) -> None:
-    runner = asyncio.ensure_future(task.run())
-    while task.stats.ticks < ticks:
-        await asyncio.sleep(0.001)
-    task.stop()
-    await runner
+from tests.service_helpers import run_for
 
 
 async def test_a_stall_is_counted_as_missed_ticks_and_the_schedule_does_not_drift():

@@ -16,6 +16,7 @@ import pytest
 from cafe.service.control_loop import ControlTask, LoopStats
 from cafe.service.late_ticks import LateCause, LateTickLog, describe
 from cafe.service.slack import CostEstimate, SlackGate
+from tests.service_helpers import run_for
 
 
 class Thread:
@@ -250,14 +251,6 @@ def test_work_is_kept_only_between_ticks():
 
 
 # ------------------------------------------------------------------ the real loop
-async def run_for(task: ControlTask, ticks: int) -> None:
-    runner = asyncio.ensure_future(task.run())
-    while task.stats.ticks < ticks:
-        await asyncio.sleep(0.001)
-    task.stop()
-    await runner
-
-
 @pytest.mark.parametrize(
     ("stall", "cause"),
     [("sleep", LateCause.BLOCKED), ("burn", LateCause.OVERRUN)],

@@ -16,10 +16,8 @@ import os
 import sys
 import tempfile
 
-from cafe.child_process import STOP_TIMEOUT, ChildProcess
+from cafe.child_process import ChildProcess
 from cafe.config.models import CafeConfig
-
-__all__ = ["STOP_TIMEOUT", "ViewProcess", "view_wanted"]
 
 
 def view_wanted(cfg: CafeConfig, enabled: bool = True) -> bool:

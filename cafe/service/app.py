@@ -84,9 +84,8 @@ async def _serve(
     # The scripted operator in a process of its own, as a real one sends from elsewhere.
     demo_proc = None
     if demo:
-        net = cfg.network
         demo_proc = DemoProcess(
-            net.host, service.pose_port, service.controller_port, cfg.service.cpu
+            cfg.network.host, service.pose_port, service.controller_port, cfg.service.cpu
         )
         demo_proc.start()
         service.add_task(demo_proc.stop_with(), "demo")
