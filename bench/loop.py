@@ -28,6 +28,7 @@ outcome, applied to the loop thread as `cafe serve` does, is reported).
     python bench/loop.py --duration 60 --load 1 --realtime
     python bench/loop.py --duration 60 --rate-hz 1000     # the 1 kHz mode
     python bench/loop.py --physics tick                   # physics inside the tick (A/B)
+    python bench/loop.py --physics python                 # the GIL-taking worker (A/B)
 """
 
 from __future__ import annotations
@@ -255,7 +256,7 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
         "load": {"processes": len(load_cpu), "cpu_percent_each": load_cpu},
         "realtime": {"line": rt.line(), **rt.as_dict()},
         "tick_wait": tick_wait,
-        "physics": "worker thread" if hasattr(service.hal, "settle") else "in the tick",
+        "physics": service.hal.describe() if hasattr(service.hal, "describe") else "in the tick",
         "physics_waits": physics_waits,
         "physics_stolen": physics_stolen,
         "slack_jobs": slack_jobs,
@@ -346,9 +347,10 @@ def main(argv=None) -> int:
     )
     parser.add_argument(
         "--physics",
-        choices=("worker", "tick"),
+        choices=("worker", "native", "python", "tick"),
         default=None,
-        help="robot.sim.background: MuJoCo steps on a worker thread or inside the tick",
+        help="robot.sim.background/.worker: MuJoCo steps on a worker thread (auto, native "
+        "or Python) or inside the tick",
     )
     args = parser.parse_args(argv)
     if args.load < 0:
@@ -365,7 +367,9 @@ def main(argv=None) -> int:
     if args.rate_hz is not None:
         data["control"]["rate_hz"] = args.rate_hz
     if args.physics is not None:
-        data["robot"]["sim"]["background"] = args.physics == "worker"
+        data["robot"]["sim"]["background"] = args.physics != "tick"
+        if args.physics in ("native", "python"):
+            data["robot"]["sim"]["worker"] = args.physics
     cfg = config_from_dict(data, "bench")
 
     import uvloop

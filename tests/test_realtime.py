@@ -16,6 +16,7 @@ import yaml
 
 from cafe.config import DEFAULT_CONFIG
 from cafe.errors import ConfigError
+from cafe.robot import native_physics
 from cafe.service.realtime import RtStatus, apply_realtime, pin_cpu, validate_cpu
 
 CAP_IPC_LOCK, CAP_SYS_NICE = 14, 23
@@ -150,6 +151,11 @@ def test_cafe_serve_prints_what_took_effect(tmp_path):
     assert len(lines) == 1, res.stdout
     assert "SCHED_FIFO" in lines[0] and "memory lock" in lines[0] and "CPU pin on" in lines[0]
     physics = [ln for ln in res.stdout.splitlines() if ln.strip().startswith("physics")]
-    assert physics == [
-        "  physics         MuJoCo steps on a worker thread beside the loop (robot.sim.background)"
-    ], res.stdout
+    worker = (
+        "native worker thread (no GIL)"
+        if native_physics.unavailable() is None
+        else f"Python worker thread (native: {native_physics.unavailable()})"
+    )
+    assert physics == [f"  physics         MuJoCo steps beside the loop: {worker}  [robot.sim]"], (
+        res.stdout
+    )

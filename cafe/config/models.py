@@ -127,6 +127,11 @@ class SimConfig(Strict):
     """`cafe serve` integrates each tick's physics on a worker thread, beside the control
     loop, as a real arm moves while the control PC waits (`cafe.robot.background_physics`);
     false: inside the tick. Lock-step tests and benches always step synchronously."""
+    worker: Literal["auto", "native", "python"] = "auto"
+    """The background worker: "native" runs the steps without ever taking Python's GIL
+    (numba calling libmujoco; Linux on x86-64/aarch64), "python" on a Python thread that
+    needs the GIL to wake and report (on the loop's time); "auto": native where it can
+    run. `cafe serve` prints which one runs (`cafe.robot.native_physics`)."""
     table: TableConfig = TableConfig()
 
 

@@ -10,12 +10,15 @@ the viewer, `stop`) first waits for the steps to finish (`settle()`), so the sim
 never read or written half-integrated and the physics is the same, step for step, as with
 the synchronous backend (a test holds them equal).
 
-Scheduling: the worker is woken right after the command is written, i.e. about 1.5 ms
-before the next tick reads the state. When its steps end while the loop spins (holding
-the GIL), the interpreter hands it the GIL within the switch interval (`SWITCH_INTERVAL_S`)
-to finish. A tick that starts before that (an overrun, or a short slack at 1 kHz) waits
-in its state read (`waits` counts these) — or, if the worker has not woken up yet, runs
-the steps itself (`stolen`). Waiting for the worker in the slack instead,
+Two workers (`robot.sim.worker`): by default a native one (`cafe.robot.native_physics`:
+numba code that calls libmujoco without ever taking the GIL, so the loop thread never
+hands the GIL over for the physics), else a Python thread (`PythonStepper`), which needs
+the GIL to wake and to report: the interpreter hands it over within the switch interval
+(`SWITCH_INTERVAL_S`, set while it runs), on the loop's time. The worker is woken right
+after the command is written, i.e. about 1.5 ms before the next tick reads the state. A
+tick that starts before the steps end (an overrun, or a short slack at 1 kHz) waits in its
+state read (`waits` counts these) — or, if the worker has not woken up yet, runs the steps
+itself (`stolen`). Waiting for the worker in the slack instead,
 before the final busy-wait, was measured and dropped: the loop thread then slept in the
 wait and woke late (bench/loop.py, AMD VM, 1 kHz: 18 % missed ticks against 7-10 %
 without it, tick lateness p50 242 µs instead of 0.2).
@@ -33,7 +36,9 @@ import threading
 import numpy as np
 
 from cafe.robot.hal import RobotCommand, RobotHAL, RobotState
-from cafe.robot.mujoco_backend import MujocoRobot
+from cafe.robot.mujoco_backend import BackendError, MujocoRobot
+from cafe.robot.native_physics import NativeStepper
+from cafe.robot.native_physics import unavailable as native_unavailable
 
 SWITCH_INTERVAL_S = 2e-5
 """The interpreter's GIL switch interval while a `BackgroundPhysics` runs [s]: a worker
@@ -43,29 +48,126 @@ interleaved pairs of 20 s bench/loop.py runs on the idle 2-core AMD VM missed 16
 ticks against 33 and 28 (noisy machine: an A/B in one session, not a constant)."""
 
 
-class BackgroundPhysics(RobotHAL):
-    """`MujocoRobot` with `advance()` on a worker thread; see the module docstring."""
+WORKERS = ("auto", "native", "python")
+"""`robot.sim.worker`: the native worker where it can run (else Python), or either one."""
+
+
+class PythonStepper:
+    """The steps on a Python thread (`robot.integrate(n)`; MuJoCo releases the GIL while
+    it integrates, the thread needs it to wake and to report). Same protocol as
+    `NativeStepper`; an exception in the steps is handed to the loop by `take_error()`."""
+
+    kind = "python"
 
     def __init__(self, robot: MujocoRobot) -> None:
         self.robot = robot
-        self.torque_input = robot.torque_input
         self._go = threading.Semaphore(0)
         self._done = threading.Event()
         self._done.set()
-        self._dt = 0.0
+        self._n = 0
+        self._claim = threading.Lock()
+        self._pending = False
+        """A job no thread has taken yet (guarded by `_claim`)."""
         self._error: BaseException | None = None
         self._thread: threading.Thread | None = None
         self._closing = False
         self._switch_interval: float | None = None
-        self._loop_policy: tuple[int, int] | None = None
-        """(policy, priority) for the worker, read from the loop thread at the first
-        `advance()` (after `service.realtime` has been applied)."""
-        self._claim = threading.Lock()
-        self._pending = False
-        """An `advance()` no thread has taken yet (guarded by `_claim`)."""
+
+    @property
+    def native_id(self) -> int | None:
+        return None if self._thread is None else self._thread.native_id
+
+    def start(self) -> None:
+        self._closing = False
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
+        self._thread = threading.Thread(target=self._work, name="cafe-physics", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        if self._thread is None:
+            return
+        self._closing = True
+        self._go.release()
+        self._thread.join()
+        self._thread = None
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
+            self._switch_interval = None
+
+    def submit(self, n: int) -> None:
+        self._n = n
+        self._done.clear()
+        with self._claim:
+            self._pending = True
+        self._go.release()
+
+    def busy(self) -> bool:
+        return not self._done.is_set()
+
+    def reclaim(self) -> int:
+        with self._claim:
+            take, self._pending = self._pending, False
+        if not take:
+            return 0
+        self._done.set()
+        return self._n
+
+    def wait(self) -> None:
+        self._done.wait()
+
+    def take_error(self) -> BaseException | None:
+        err, self._error = self._error, None
+        return err
+
+    def _work(self) -> None:
+        go, done = self._go, self._done
+        while True:
+            go.acquire()
+            if self._closing:
+                return
+            with self._claim:
+                take, self._pending = self._pending, False
+            if not take:
+                continue  # reclaim() took these steps back: the wake-up came too late
+            try:
+                self.robot.integrate(self._n)
+            except BaseException as exc:  # handed to the loop thread by settle()
+                self._error = exc
+            done.set()
+
+
+def choose_worker(worker: str = "auto") -> tuple[str, str | None]:
+    """("native" | "python", why the native worker cannot run or None) for
+    `robot.sim.worker`; an explicit "native" that cannot run raises `BackendError`."""
+    if worker not in WORKERS:
+        raise BackendError(f"robot.sim.worker: expected one of {list(WORKERS)}, got {worker!r}")
+    if worker == "python":
+        return "python", None
+    why = native_unavailable()
+    if why is None:
+        return "native", None
+    if worker == "native":
+        raise BackendError(f"robot.sim.worker: native cannot run here ({why}); use auto or python")
+    return "python", why
+
+
+class BackgroundPhysics(RobotHAL):
+    """`MujocoRobot` with `advance()` on a worker thread; see the module docstring.
+
+    `worker`: "native" (`NativeStepper`, no GIL), "python" (`PythonStepper`) or "auto"
+    (native where it can run); `kind` says which one runs, `native_unavailable` why not.
+    """
+
+    def __init__(self, robot: MujocoRobot, worker: str = "auto") -> None:
+        self.robot = robot
+        self.torque_input = robot.torque_input
+        self.kind, self.native_unavailable = choose_worker(worker)
+        self._stepper: NativeStepper | PythonStepper | None = None
+        self._policy_applied = False
         self.waits = 0
         """State reads (the start of a tick) that found the steps unfinished: ticks whose
-        slack was too short for the worker's wake-up, the steps and the GIL hand-over."""
+        slack was too short for the worker's wake-up and the steps."""
         self.stolen = 0
         """Of those, the reads that found the steps not even started (the worker not yet
         awake) and ran them on the calling thread instead of waiting for it."""
@@ -75,27 +177,36 @@ class BackgroundPhysics(RobotHAL):
     def __getattr__(self, name: str):
         return getattr(self.robot, name)
 
+    def describe(self) -> str:
+        """Which worker runs the steps, in words (the start-up banner, bench/loop.py)."""
+        if self.kind == "native":
+            return "native worker thread (no GIL)"
+        why = f" (native: {self.native_unavailable})" if self.native_unavailable else ""
+        return f"Python worker thread{why}"
+
+    @property
+    def worker_native_id(self) -> int | None:
+        """The worker thread's kernel id while it runs."""
+        return None if self._stepper is None else self._stepper.native_id
+
     # --- lifecycle ------------------------------------------------------------------
     def start(self) -> None:
         self.settle()
         self.robot.start()
-        if self._thread is None:
-            self._closing = False
-            self._switch_interval = sys.getswitchinterval()
-            sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
-            self._thread = threading.Thread(target=self._work, name="cafe-physics", daemon=True)
-            self._thread.start()
+        if self._stepper is None:
+            robot = self.robot
+            if self.kind == "native":
+                self._stepper = NativeStepper(robot.model, robot.data)
+            else:
+                self._stepper = PythonStepper(robot)
+            self._policy_applied = False
+            self._stepper.start()
 
     def stop(self) -> None:
         self.settle()
-        if self._thread is not None:
-            self._closing = True
-            self._go.release()
-            self._thread.join()
-            self._thread = None
-            if self._switch_interval is not None:
-                sys.setswitchinterval(self._switch_interval)
-                self._switch_interval = None
+        if self._stepper is not None:
+            self._stepper.stop()
+            self._stepper = None
         self.robot.stop()
 
     @property
@@ -108,25 +219,32 @@ class BackgroundPhysics(RobotHAL):
         worker has not started yet run here, on the calling thread: waking an idle
         (virtual) CPU took up to ms (AMD VM: p50 62 µs, p99 1.8 ms from `advance()` to the
         worker's first step), longer than the steps themselves (p50 0.2 ms)."""
-        with self._claim:
-            steal, self._pending = self._pending, False
-        if steal:
-            try:
-                self.robot.advance(self._dt)
-            finally:
-                self._done.set()
-        else:
-            self._done.wait()
-        if self._error is not None:
-            err, self._error = self._error, None
+        self._settle()
+
+    def _settle(self) -> tuple[bool, bool]:
+        """`settle()`; returns (the steps were unfinished, they ran on this thread)."""
+        stepper = self._stepper
+        if stepper is None:
+            return False, False
+        busy = stepper.busy()
+        stole = False
+        if busy:
+            n = stepper.reclaim()
+            if n:
+                stole = True
+                self.robot.integrate(n)
+            else:
+                stepper.wait()
+        err = stepper.take_error()
+        if err is not None:
             raise err
+        return busy, stole
 
     def read_state(self) -> RobotState:
-        if not self._done.is_set():
+        busy, stole = self._settle()
+        if busy:
             self.waits += 1
-            if self._pending:
-                self.stolen += 1
-        self.settle()
+            self.stolen += stole
         return self.robot.read_state()
 
     def write_command(self, command: RobotCommand) -> dict[str, np.ndarray]:
@@ -135,42 +253,19 @@ class BackgroundPhysics(RobotHAL):
 
     def advance(self, dt: float) -> None:
         """Start integrating `dt` [s] on the worker and return (synchronously without one,
-        i.e. before `start()` or after `stop()`)."""
+        i.e. before `start()` or after `stop()`). The finger ramp runs here."""
         self.settle()
-        if self._thread is None:
-            self.robot.advance(dt)
+        n = self.robot.begin_advance(dt)
+        if not n:
             return
-        if self._loop_policy is None:
-            self._loop_policy = _worker_policy()
-        self._dt = dt
-        self._done.clear()
-        with self._claim:
-            self._pending = True
-        self._go.release()
-
-    def _work(self) -> None:
-        robot, go, done = self.robot, self._go, self._done
-        applied = False
-        while True:
-            go.acquire()
-            if self._closing:
-                return
-            if not applied and self._loop_policy is not None:
-                applied = True
-                policy, priority = self._loop_policy
-                try:
-                    os.sched_setscheduler(0, policy, os.sched_param(priority))
-                except (OSError, AttributeError):
-                    pass  # stays at normal priority
-            with self._claim:
-                take, self._pending = self._pending, False
-            if not take:
-                continue  # settle() ran these steps itself: the wake-up came too late
-            try:
-                robot.advance(self._dt)
-            except BaseException as exc:  # handed to the loop thread by settle()
-                self._error = exc
-            done.set()
+        stepper = self._stepper
+        if stepper is None:
+            self.robot.integrate(n)
+            return
+        if not self._policy_applied:
+            self._policy_applied = True
+            _apply_policy(stepper.native_id, *_worker_policy())
+        stepper.submit(n)
 
     # --- what else the service calls on a simulated robot ---------------------------
     def sync_viewer(self) -> None:
@@ -182,6 +277,16 @@ class BackgroundPhysics(RobotHAL):
     def open_viewer(self) -> bool:
         self.settle()
         return self.robot.open_viewer()
+
+
+def _apply_policy(tid: int | None, policy: int, priority: int) -> None:
+    """Give the worker thread `tid` the scheduling (policy, priority), where permitted."""
+    if tid is None or policy == getattr(os, "SCHED_OTHER", 0):
+        return  # a new thread already runs at normal priority
+    try:
+        os.sched_setscheduler(tid, policy, os.sched_param(priority))
+    except (OSError, AttributeError):
+        pass  # stays at normal priority
 
 
 def _worker_policy() -> tuple[int, int]:

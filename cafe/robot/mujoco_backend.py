@@ -178,14 +178,21 @@ class MujocoRobot(RobotHAL):
 
     def advance(self, dt: float) -> None:
         """Integrate round(dt / timestep) physics steps [s] (at least one for dt > 0)."""
+        n = self.begin_advance(dt)
+        if n:
+            self.integrate(n)
+
+    def begin_advance(self, dt: float) -> int:
+        """The part of `advance(dt)` before the physics: the finger servo targets ramped
+        for the coming steps; returns how many steps `integrate` must run (0: none)."""
         if not self._started:
             if not self._ever_started:
                 raise BackendError("MujocoRobot.advance() before start()")
-            return
+            return 0
         n = round(dt / self.timestep)
         if n < 1:
             if dt <= 0:
-                return
+                return 0
             n = 1
         d = self.data
         step = self.finger_speed * n * self.timestep
@@ -195,7 +202,11 @@ class MujocoRobot(RobotHAL):
             c = float(d.ctrl[act.start if isinstance(act, slice) else act[0]])
             target = self._finger_target[s]
             d.ctrl[act] = min(max(target, c - step), c + step)
-        mujoco.mj_step(self.model, d, n)
+        return n
+
+    def integrate(self, n: int) -> None:
+        """`n` MuJoCo steps, nothing else (`begin_advance` has prepared them)."""
+        mujoco.mj_step(self.model, self.data, n)
 
     def steps_per(self, dt: float) -> int:
         """Physics steps that `advance(dt)` runs."""

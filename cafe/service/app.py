@@ -97,12 +97,9 @@ async def _serve(
     wake = service.choose_tick_wait(rt.scheduler.status is RtStatus.APPLIED)
     print(f"  tick wait       {wake}", flush=True)
     if cfg.robot.backend == "mujoco":
-        where = (
-            "on a worker thread beside the loop"
-            if hasattr(service.hal, "settle")
-            else "inside each tick"
-        )
-        print(f"  physics         MuJoCo steps {where} (robot.sim.background)", flush=True)
+        describe = getattr(service.hal, "describe", None)
+        where = "inside each tick" if describe is None else f"beside the loop: {describe()}"
+        print(f"  physics         MuJoCo steps {where}  [robot.sim]", flush=True)
     if view_proc is not None:
         print(f"  operator view   {view_proc.url}  (perception process, pid {view_proc.pid})")
     try:

@@ -72,7 +72,7 @@ class Service:
             if cfg.robot.sim.background:
                 from cafe.robot.background_physics import BackgroundPhysics
 
-                hal = BackgroundPhysics(hal)
+                hal = BackgroundPhysics(hal, cfg.robot.sim.worker)
         self.hal = hal
         self.core = TeleopCore(cfg)
         self.derived = self.core.derived
