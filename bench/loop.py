@@ -190,6 +190,8 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
     missed0, ticks0, fallbacks0 = stats.missed_ticks, stats.ticks, service.qp_fallbacks()
     waits0 = getattr(service.hal, "waits", 0)
     stolen0 = getattr(service.hal, "stolen", 0)
+    inline0 = getattr(service.hal, "inline_ticks", 0)
+    switches0 = getattr(getattr(service.hal, "chooser", None), "switches", 0)
     gate = service.slack_gate
     gate0 = (gate.runs, gate.deferred, gate.forced)
     counters0 = service.counters.as_dict()
@@ -205,6 +207,9 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
     fallbacks = service.qp_fallbacks() - fallbacks0
     physics_waits = getattr(service.hal, "waits", 0) - waits0
     physics_stolen = getattr(service.hal, "stolen", 0) - stolen0
+    physics_inline = getattr(service.hal, "inline_ticks", 0) - inline0
+    chooser = getattr(service.hal, "chooser", None)
+    physics_switches = (0 if chooser is None else chooser.switches) - switches0
     slack_jobs = {
         k: v - v0
         for k, v, v0 in zip(
@@ -259,6 +264,8 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
         "physics": service.hal.describe() if hasattr(service.hal, "describe") else "in the tick",
         "physics_waits": physics_waits,
         "physics_stolen": physics_stolen,
+        "physics_inline": physics_inline,
+        "physics_switches": physics_switches,
         "slack_jobs": slack_jobs,
         "late_ticks": late_ticks,
     }
@@ -299,6 +306,11 @@ def print_table(r: dict) -> None:
             f"  physics: {r['physics']} ({r['physics_waits']} ticks waited for it, "
             f"{r.get('physics_stolen', 0)} of them ran the steps themselves)"
         )
+        if r.get("physics_inline") or r.get("physics_switches"):
+            print(
+                f"  physics inside the tick: {r['physics_inline']} ticks, "
+                f"{r['physics_switches']} changes of placement"
+            )
     if "slack_jobs" in r:
         j = r["slack_jobs"]
         print(
@@ -347,10 +359,11 @@ def main(argv=None) -> int:
     )
     parser.add_argument(
         "--physics",
-        choices=("worker", "native", "python", "tick"),
+        choices=("auto", "worker", "native", "python", "tick"),
         default=None,
-        help="robot.sim.background/.worker: MuJoCo steps on a worker thread (auto, native "
-        "or Python) or inside the tick",
+        help="robot.sim.background/.worker: MuJoCo steps on a worker thread (native or "
+        "Python; worker: whichever runs here), inside the tick, or auto: whichever "
+        "measures cheaper while it runs",
     )
     args = parser.parse_args(argv)
     if args.load < 0:
@@ -367,7 +380,9 @@ def main(argv=None) -> int:
     if args.rate_hz is not None:
         data["control"]["rate_hz"] = args.rate_hz
     if args.physics is not None:
-        data["robot"]["sim"]["background"] = args.physics != "tick"
+        data["robot"]["sim"]["background"] = (
+            "auto" if args.physics == "auto" else args.physics != "tick"
+        )
         if args.physics in ("native", "python"):
             data["robot"]["sim"]["worker"] = args.physics
     cfg = config_from_dict(data, "bench")

@@ -156,6 +156,7 @@ def test_cafe_serve_prints_what_took_effect(tmp_path):
         if native_physics.unavailable() is None
         else f"Python worker thread (native: {native_physics.unavailable()})"
     )
-    assert physics == [f"  physics         MuJoCo steps beside the loop: {worker}  [robot.sim]"], (
-        res.stdout
-    )
+    where = f"on a {worker} or inside the tick, whichever costs the loop less"
+    assert physics == [
+        f"  physics         MuJoCo steps {where} (both measured every 10 s)  [robot.sim]"
+    ], res.stdout

@@ -123,10 +123,12 @@ class SimConfig(Strict):
 
     timestep: PosFloat = 0.001
     """Physics time step [s] (1 kHz)."""
-    background: bool = True
-    """`cafe serve` integrates each tick's physics on a worker thread, beside the control
-    loop, as a real arm moves while the control PC waits (`cafe.robot.background_physics`);
-    false: inside the tick. Lock-step tests and benches always step synchronously."""
+    background: bool | Literal["auto"] = "auto"
+    """true: `cafe serve` integrates each tick's physics on a worker thread, beside the
+    control loop, as a real arm moves while the control PC waits
+    (`cafe.robot.background_physics`); false: inside the tick; "auto": whichever of the two
+    costs the loop less, measured while it runs (half a second of each every 10 s:
+    `cafe.robot.physics_placement`). Lock-step tests and benches step synchronously."""
     worker: Literal["auto", "native", "python"] = "auto"
     """The background worker: "native" runs the steps without ever taking Python's GIL
     (numba calling libmujoco; Linux on x86-64/aarch64), "python" on a Python thread that

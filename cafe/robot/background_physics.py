@@ -18,7 +18,10 @@ the GIL to wake and to report: the interpreter hands it over within the switch i
 after the command is written, i.e. about 1.5 ms before the next tick reads the state. A
 tick that starts before the steps end (an overrun, or a short slack at 1 kHz) waits in its
 state read (`waits` counts these) — or, if the worker has not woken up yet, runs the steps
-itself (`stolen`). Waiting for the worker in the slack instead,
+itself (`stolen`). With `adaptive` (`robot.sim.background: auto`), a `PlacementChooser`
+moves the steps between the worker and the tick, whichever it measures cheaper for the
+loop (on a VM whose vCPUs the host time-shares, waking the worker costs the loop more than
+the steps). Waiting for the worker in the slack instead,
 before the final busy-wait, was measured and dropped: the loop thread then slept in the
 wait and woke late (bench/loop.py, AMD VM, 1 kHz: 18 % missed ticks against 7-10 %
 without it, tick lateness p50 242 µs instead of 0.2).
@@ -32,6 +35,8 @@ from __future__ import annotations
 import os
 import sys
 import threading
+import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -39,6 +44,7 @@ from cafe.robot.hal import RobotCommand, RobotHAL, RobotState
 from cafe.robot.mujoco_backend import BackendError, MujocoRobot
 from cafe.robot.native_physics import NativeStepper
 from cafe.robot.native_physics import unavailable as native_unavailable
+from cafe.robot.physics_placement import Placement, PlacementChooser
 
 SWITCH_INTERVAL_S = 2e-5
 """The interpreter's GIL switch interval while a `BackgroundPhysics` runs [s]: a worker
@@ -157,14 +163,37 @@ class BackgroundPhysics(RobotHAL):
 
     `worker`: "native" (`NativeStepper`, no GIL), "python" (`PythonStepper`) or "auto"
     (native where it can run); `kind` says which one runs, `native_unavailable` why not.
+    `adaptive` (`robot.sim.background: auto`): each tick's steps run on the worker or
+    inside the tick, whichever a `PlacementChooser` measures cheaper for the loop
+    (`probe_s` of each every `hold_s`; `clock` [s] times the loop from the state read to
+    the end of `advance()`).
     """
 
-    def __init__(self, robot: MujocoRobot, worker: str = "auto") -> None:
+    def __init__(
+        self,
+        robot: MujocoRobot,
+        worker: str = "auto",
+        adaptive: bool = False,
+        probe_s: float = 0.5,
+        hold_s: float = 10.0,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
         self.robot = robot
         self.torque_input = robot.torque_input
         self.kind, self.native_unavailable = choose_worker(worker)
         self._stepper: NativeStepper | PythonStepper | None = None
         self._policy_applied = False
+        self.adaptive = bool(adaptive)
+        self._probe_s, self._hold_s = float(probe_s), float(hold_s)
+        self._clock = clock
+        self.chooser: PlacementChooser | None = None
+        """Where the steps go (`adaptive`), set up at the first `advance()` (it needs the
+        period); None otherwise."""
+        self._t_read: float | None = None
+        self.worker_ticks = 0
+        """Ticks whose steps were handed to the worker."""
+        self.inline_ticks = 0
+        """Ticks whose steps ran inside the tick (`adaptive`)."""
         self.waits = 0
         """State reads (the start of a tick) that found the steps unfinished: ticks whose
         slack was too short for the worker's wake-up and the steps."""
@@ -180,9 +209,16 @@ class BackgroundPhysics(RobotHAL):
     def describe(self) -> str:
         """Which worker runs the steps, in words (the start-up banner, bench/loop.py)."""
         if self.kind == "native":
-            return "native worker thread (no GIL)"
-        why = f" (native: {self.native_unavailable})" if self.native_unavailable else ""
-        return f"Python worker thread{why}"
+            worker = "native worker thread (no GIL)"
+        else:
+            why = f" (native: {self.native_unavailable})" if self.native_unavailable else ""
+            worker = f"Python worker thread{why}"
+        if not self.adaptive:
+            return f"beside the loop on a {worker}"
+        return (
+            f"on a {worker} or inside the tick, whichever costs the loop less (both "
+            f"measured every {self._hold_s:g} s)"
+        )
 
     @property
     def worker_native_id(self) -> int | None:
@@ -241,6 +277,8 @@ class BackgroundPhysics(RobotHAL):
         return busy, stole
 
     def read_state(self) -> RobotState:
+        if self.adaptive:
+            self._t_read = self._clock()
         busy, stole = self._settle()
         if busy:
             self.waits += 1
@@ -262,10 +300,21 @@ class BackgroundPhysics(RobotHAL):
         if stepper is None:
             self.robot.integrate(n)
             return
-        if not self._policy_applied:
-            self._policy_applied = True
-            _apply_policy(stepper.native_id, *_worker_policy())
-        stepper.submit(n)
+        chooser = self.chooser
+        if chooser is None and self.adaptive:
+            chooser = self.chooser = _chooser(dt, self._probe_s, self._hold_s)
+        if chooser is not None and chooser.placement is Placement.TICK:
+            self.robot.integrate(n)
+            self.inline_ticks += 1
+        else:
+            if not self._policy_applied:
+                self._policy_applied = True
+                _apply_policy(stepper.native_id, *_worker_policy())
+            stepper.submit(n)
+            self.worker_ticks += 1
+        if chooser is not None and self._t_read is not None:
+            chooser.observe(self._clock() - self._t_read)
+            self._t_read = None
 
     # --- what else the service calls on a simulated robot ---------------------------
     def sync_viewer(self) -> None:
@@ -277,6 +326,15 @@ class BackgroundPhysics(RobotHAL):
     def open_viewer(self) -> bool:
         self.settle()
         return self.robot.open_viewer()
+
+
+def _chooser(period_s: float, probe_s: float, hold_s: float) -> PlacementChooser:
+    """A chooser whose windows last `probe_s` / `hold_s` [s] at this control period."""
+    return PlacementChooser(
+        probe=max(2, round(probe_s / period_s)),
+        hold=max(1, round(hold_s / period_s)),
+        clip_s=2.0 * period_s,
+    )
 
 
 def _apply_policy(tid: int | None, policy: int, priority: int) -> None:

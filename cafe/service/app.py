@@ -98,7 +98,7 @@ async def _serve(
     print(f"  tick wait       {wake}", flush=True)
     if cfg.robot.backend == "mujoco":
         describe = getattr(service.hal, "describe", None)
-        where = "inside each tick" if describe is None else f"beside the loop: {describe()}"
+        where = "inside each tick" if describe is None else describe()
         print(f"  physics         MuJoCo steps {where}  [robot.sim]", flush=True)
     if view_proc is not None:
         print(f"  operator view   {view_proc.url}  (perception process, pid {view_proc.pid})")

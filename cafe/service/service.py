@@ -72,7 +72,9 @@ class Service:
             if cfg.robot.sim.background:
                 from cafe.robot.background_physics import BackgroundPhysics
 
-                hal = BackgroundPhysics(hal, cfg.robot.sim.worker)
+                hal = BackgroundPhysics(
+                    hal, cfg.robot.sim.worker, adaptive=cfg.robot.sim.background == "auto"
+                )
         self.hal = hal
         self.core = TeleopCore(cfg)
         self.derived = self.core.derived
