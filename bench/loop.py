@@ -10,6 +10,8 @@ arrivals. Reported:
 - whole tick (state, controllers, command; the physics too with `--physics tick`, else
   only the ticks that had to wait for the physics worker: `physics_waits`, of which
   `physics_stolen` found it not yet awake and ran the steps themselves) p50/p99 [µs];
+  with `robot.sim.background: auto` (default) also the ticks whose steps ran inside the
+  tick, the changes of placement and the last cycle's loop time per tick of each;
 - pose-datagram arrival → first torque command computed from it p50/p99 [µs];
 - anchors period mean and jitter (std, p99 |error|) as seen by the subscriber [ms];
 - CPU use of the service process and of the operator process [% of one core];
@@ -210,6 +212,9 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
     physics_inline = getattr(service.hal, "inline_ticks", 0) - inline0
     chooser = getattr(service.hal, "chooser", None)
     physics_switches = (0 if chooser is None else chooser.switches) - switches0
+    physics_means_us = (
+        {} if chooser is None else {p.value: m * 1e6 for p, m in chooser.last_means.items()}
+    )
     slack_jobs = {
         k: v - v0
         for k, v, v0 in zip(
@@ -266,6 +271,7 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
         "physics_stolen": physics_stolen,
         "physics_inline": physics_inline,
         "physics_switches": physics_switches,
+        "physics_loop_us_per_tick": physics_means_us,
         "slack_jobs": slack_jobs,
         "late_ticks": late_ticks,
     }
@@ -307,9 +313,13 @@ def print_table(r: dict) -> None:
             f"{r.get('physics_stolen', 0)} of them ran the steps themselves)"
         )
         if r.get("physics_inline") or r.get("physics_switches"):
+            means = ", ".join(
+                f"{k} {v:.0f} us" for k, v in r.get("physics_loop_us_per_tick", {}).items()
+            )
             print(
                 f"  physics inside the tick: {r['physics_inline']} ticks, "
-                f"{r['physics_switches']} changes of placement"
+                f"{r['physics_switches']} changes of placement; loop time per tick in the "
+                f"last cycle: {means}"
             )
     if "slack_jobs" in r:
         j = r["slack_jobs"]
