@@ -160,3 +160,5 @@ def test_cafe_serve_prints_what_took_effect(tmp_path):
     assert physics == [
         f"  physics         MuJoCo steps {where} (both measured every 10 s)  [robot.sim]"
     ], res.stdout
+    summary = [ln for ln in res.stdout.splitlines() if ln.startswith("cafe: physics: ")]
+    assert len(summary) == 1 and "inside the tick" in summary[0], res.stdout

@@ -119,3 +119,6 @@ def test_adaptive_background_keeps_the_physics_exact(cfg):
     assert bg.inline_ticks > 150 and bg.worker_ticks >= 10
     assert bg.inline_ticks + bg.worker_ticks == 300
     assert "whichever costs the loop less" in bg.describe()
+    line = bg.summary_line()
+    assert line.startswith(f"physics: {bg.worker_ticks} ticks on the {bg.kind} worker")
+    assert f"{bg.inline_ticks} inside the tick" in line and "tick 500 us" in line

@@ -220,6 +220,22 @@ class BackgroundPhysics(RobotHAL):
             f"measured every {self._hold_s:g} s)"
         )
 
+    def summary_line(self) -> str:
+        """Where the steps ran, for the exit line of `cafe serve`."""
+        line = (
+            f"physics: {self.worker_ticks} ticks on the {self.kind} worker ({self.waits} "
+            f"waited for it, {self.stolen} ran the steps themselves)"
+        )
+        c = self.chooser
+        if c is None:
+            return line
+        change = "change" if c.switches == 1 else "changes"
+        line += f", {self.inline_ticks} inside the tick, {c.switches} {change} of placement"
+        if c.last_means:
+            means = ", ".join(f"{p.value} {m * 1e6:.0f} us" for p, m in c.last_means.items())
+            line += f"; loop time per tick in the last cycle: {means}"
+        return line
+
     @property
     def worker_native_id(self) -> int | None:
         """The worker thread's kernel id while it runs."""

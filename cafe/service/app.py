@@ -110,6 +110,9 @@ async def _serve(
                 await child.stop()
     print(service.status_line(), flush=True)
     print(f"cafe: {service.stats.late.line()}", flush=True)
+    physics = getattr(service.hal, "summary_line", None)
+    if physics is not None:
+        print(f"cafe: {physics()}", flush=True)
     print("cafe: stopped (arms held)", flush=True)
     return service.exit_code
 
