@@ -13,8 +13,7 @@ from cafe.robot.background_physics import SWITCH_INTERVAL_S, BackgroundPhysics, 
 from cafe.robot.hal import RobotCommand
 from cafe.robot.mujoco_backend import BackendError, MujocoRobot
 from cafe.robot.scene import SceneSource
-
-DT = 0.002  # one 500 Hz control tick [s]
+from tests.robot_helpers import DT, assert_same_physics
 
 NATIVE = native_physics.unavailable()
 WORKERS = [
@@ -48,22 +47,7 @@ def test_same_physics_step_for_step(pair):
     """Seeded random torques around gravity-free zero, 300 ticks: every state read through
     the worker equals the synchronous backend's bit for bit."""
     sync, bg = pair
-    rng = np.random.default_rng(7)
-    cmd = RobotCommand()
-    for k in range(300):
-        for s in ARMS:
-            cmd.arms[s].tau[:] = rng.normal(0.0, 3.0, 7)
-            cmd.arms[s].gripper_closed = k % 100 > 50
-        states = []
-        for robot in (sync, bg):
-            st = robot.read_state()
-            states.append((st.t, *(np.r_[st.arms[s].q, st.arms[s].qd] for s in ARMS)))
-            robot.write_command(cmd)
-            robot.advance(DT)
-        (t_a, *x_a), (t_b, *x_b) = states
-        assert t_a == t_b
-        for a, b in zip(x_a, x_b, strict=True):
-            np.testing.assert_array_equal(a, b)
+    assert_same_physics(sync, bg, ticks=300, seed=7, grip_period=100)
     assert bg.read_state().t == pytest.approx(300 * DT)
 
 

@@ -1,14 +1,12 @@
 """`PlacementChooser` (robot.sim.background: auto): the steps go where the loop's time per
 tick was lower, measured in turn; `BackgroundPhysics` keeps the physics exact meanwhile."""
 
-import numpy as np
 import pytest
 
-from cafe import ARMS
 from cafe.robot.background_physics import BackgroundPhysics
-from cafe.robot.hal import RobotCommand
 from cafe.robot.mujoco_backend import MujocoRobot
 from cafe.robot.physics_placement import Placement, PlacementChooser
+from tests.robot_helpers import assert_same_physics
 
 W, T = Placement.WORKER, Placement.TICK
 
@@ -99,19 +97,7 @@ def test_adaptive_background_keeps_the_physics_exact(cfg):
     sync.start()
     bg.start()
     try:
-        rng = np.random.default_rng(11)
-        cmd = RobotCommand()
-        for k in range(300):
-            for s in ARMS:
-                cmd.arms[s].tau[:] = rng.normal(0.0, 3.0, 7)
-                cmd.arms[s].gripper_closed = k % 120 > 60
-            states = []
-            for robot in (sync, bg):
-                st = robot.read_state()
-                states.append(np.r_[st.t, *(np.r_[st.arms[s].q, st.arms[s].qd] for s in ARMS)])
-                robot.write_command(cmd)
-                robot.advance(0.002)
-            np.testing.assert_array_equal(states[0], states[1])
+        assert_same_physics(sync, bg, ticks=300, seed=11, grip_period=120)
     finally:
         bg.stop()
         sync.stop()
