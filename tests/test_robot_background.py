@@ -53,7 +53,9 @@ def test_same_physics_step_for_step(pair):
 
 class _Asleep:
     """A wake-up that does not reach the worker (an idle vCPU that is slow to wake): the
-    stepper's submit without its wake-up call."""
+    stepper's submit without its wake-up call. The native worker is stopped first: one
+    that merely is not woken may still be starting, or re-reading its word, and take the
+    job (a race seen once in a fresh clone's suite); a stopped one cannot."""
 
     def __init__(self, stepper):
         self.stepper = stepper
@@ -66,8 +68,9 @@ class _Asleep:
             with st._claim:
                 st._pending = True
         else:
+            st.stop()
             st._st[1] = n
-            st._st[0] = native_physics.PENDING  # no futex wake: the worker sleeps on
+            st._st[0] = native_physics.PENDING  # no worker to take it
 
 
 def test_steps_the_worker_has_not_started_run_in_the_read(pair):
@@ -92,6 +95,8 @@ def test_steps_the_worker_has_not_started_run_in_the_read(pair):
     stepper.submit = real_submit
     if stepper.kind == "python":
         stepper._go.release()  # the late wake-up of the first advance: nothing is pending
+    else:
+        stepper.start()  # the worker wakes at last and finds nothing pending
     bg.advance(DT)  # a normal one: exactly one more step, by the worker or the read
     sync.advance(DT)
     assert bg.read_state().t == pytest.approx(2 * DT)
