@@ -65,8 +65,8 @@ control:
   decoupled_inertia: true        # forces move, torques turn the gripper (false: classic impedance)
   contact_force_max: 20.0        # [N]
   contact_torque_max: 3.0        # [Nm]
-  horizon: 3                     # MPC steps: one control period, then horizon_dt each
-  horizon_dt: 0.02               # [s]
+  horizon: 2                     # MPC steps: one control period, then horizon_dt each
+  horizon_dt: 0.03               # [s]; 2 x 30 ms: issue 12, seventh pass (docs/control.md)
   posture_weight: 1.0            # null-space posture toward home_q
   posture_stiffness: 20.0        # [1/s^2]
   brake_acceleration: [7.5, 3.75, 5.0, 6.25, 7.5, 10.0, 10.0]   # near joint limits [rad/s^2]

@@ -167,8 +167,16 @@ def _near_obstacles(ctl, rng):
     )
 
 
+@pytest.mark.parametrize("horizon", [None, 4], ids=["shipped_horizon", "horizon_4"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_builder_matches_the_written_formulation(ctl, seed):
+def test_builder_matches_the_written_formulation(cfg, model_left, seed, horizon):
+    # The shipped horizon has two steps; four also exercise what couples later steps
+    # (their torque-rate and smoothness rows, the prediction over several 30 ms steps).
+    ctl = ArmController(
+        model_left,
+        control_cfg(cfg) if horizon is None else control_cfg(cfg, horizon=horizon),
+        "left",
+    )
     rng = np.random.default_rng(seed)
     q, qd = random_state(ctl, rng)
     target = pin.SE3(

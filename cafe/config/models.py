@@ -303,9 +303,11 @@ class ControlConfig(Strict):
     """Rotational stiffness per axis [Nm/rad]."""
     damping_ratio: PosFloat = 1.0
     """ζ of the impedance model; 1 = critically damped."""
-    horizon: Annotated[int, Field(ge=1, le=20)] = 3
-    """Number of MPC steps: the first lasts one control period, the others `horizon_dt`."""
-    horizon_dt: PosFloat = 0.02
+    horizon: Annotated[int, Field(ge=1, le=20)] = 2
+    """Number of MPC steps: the first lasts one control period, the others `horizon_dt`.
+    Two steps (one period, then 30 ms) keep every limit and the arms apart as well as three
+    of 20 ms did, at a QP two thirds the size (docs/control.md, "Issue 12, seventh pass")."""
+    horizon_dt: PosFloat = 0.03
     """Step of the MPC prediction after the first [s]."""
     posture_weight: NonNegFloat = 1.0
     """Weight of the null-space posture task (held at `home_q`) [(rad/s²)⁻²]."""
