@@ -233,10 +233,15 @@ def record(
             return orig_setup(self, *a, **{**k, **with_settings})
 
         osqp.OSQP.setup = setup
+        # The settings are patched into the Python wrapper's set-up, so record through it
+        # (the controller otherwise drives OSQP through its C API: cafe/control/osqp_capi.py).
+        capi_available = solver_mod.osqp_capi.available
+        solver_mod.osqp_capi.available = lambda: "recording through the Python wrapper"
         try:
             return record(lissajous_ticks, scenarios)
         finally:
             osqp.OSQP.setup = orig_setup
+            solver_mod.osqp_capi.available = capi_available
     import pinocchio as pin
 
     from cafe.config import load_config

@@ -191,20 +191,44 @@ def gil_check(duration_s: float = 0.05) -> dict:
             "main_thread_spins": spins,
         }
 
-    solve = probe(lambda: solver.solve(raise_error=False))
     Px, Ax = P.data.copy(), A.data.copy()
+
+    def verdicts(solve: dict, update: dict) -> tuple[dict, dict]:
+        update["calls"] = 5
+        return (
+            solve | {"releases_gil": solve["longest_stall_ms"] < 0.25 * solve["call_ms"]},
+            update | {"releases_gil": update["longest_stall_ms"] < 0.25 * update["call_ms"] / 5},
+        )
 
     def updates():
         for _ in range(5):
             solver.update(Px=Px, Ax=Ax)
 
-    update = probe(updates)
-    update["calls"] = 5
-    return {
-        "solve": solve | {"releases_gil": solve["longest_stall_ms"] < 0.25 * solve["call_ms"]},
-        "update_matrices": update
-        | {"releases_gil": update["longest_stall_ms"] < 0.25 * update["call_ms"] / 5},
-    }
+    out = {}
+    out["solve (Python wrapper)"], out["update_matrices (Python wrapper)"] = verdicts(
+        probe(lambda: solver.solve(raise_error=False)), probe(updates)
+    )
+    # What the controller uses where it can (cafe/control/osqp_capi.py): ctypes calls
+    # release the GIL for the whole call.
+    from cafe.control import osqp_capi
+
+    if osqp_capi.available() is None:
+        q, lo, hi = rng.standard_normal(n), -np.ones(m), np.ones(m)
+        settings = dict(
+            warm_starting=0, max_iter=400, eps_abs=1e-12, eps_rel=1e-12, adaptive_rho=0,
+            check_termination=0,
+        )  # fmt: skip
+        ws = osqp_capi.CApiWorkspace(P, q, A, lo, hi, Px, Ax, settings)
+
+        def c_updates():
+            for _ in range(5):
+                ws.update_mat()
+
+        out["solve (C API)"], out["update_matrices (C API)"] = verdicts(
+            probe(ws.solve), probe(c_updates)
+        )
+        ws.close()
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

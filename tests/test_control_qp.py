@@ -371,7 +371,7 @@ def test_ctrl_c_during_a_solve_reaches_the_process(ctl):
     import threading
 
     solver = ctl.solver
-    solver._osqp.update_settings(eps_abs=1e-300, eps_rel=0.0, max_iter=10**8, time_limit=1e3)
+    solver.update_settings(eps_abs=1e-300, eps_rel=0.0, max_iter=10**8, time_limit=1e3)
     solver.warm_start()
     seen = []
     old = signal.signal(signal.SIGINT, lambda *_: seen.append(True))
