@@ -163,8 +163,7 @@ class CApiWorkspace:
         self._settings = Settings()
         lib.osqp_set_default_settings(ctypes.byref(self._settings))
         self._settings.verbose = 0
-        for key, value in settings.items():
-            setattr(self._settings, key, value)
+        self._set(settings)
         self._keep = []  # arrays OSQP's set-up reads (it copies them, but keep them alive)
 
         def csc(M):
@@ -241,11 +240,15 @@ class CApiWorkspace:
     def update_settings(self, **settings) -> None:
         """`osqp_update_settings` with these fields changed (those OSQP allows after
         set-up; it ignores the others, as the wrapper does)."""
-        for key, value in settings.items():
-            setattr(self._settings, key, int(value) if isinstance(value, bool) else value)
+        self._set(settings)
         rc = self._lib.osqp_update_settings(self._ptr, ctypes.byref(self._settings))
         if rc != 0:
             raise ValueError(f"osqp_update_settings returned {rc} for {settings}")
+
+    def _set(self, settings: dict) -> None:
+        """Write settings into our struct (booleans as OSQP's integers)."""
+        for key, value in settings.items():
+            setattr(self._settings, key, int(value) if isinstance(value, bool) else value)
 
     def close(self) -> None:
         if getattr(self, "_ptr", None):

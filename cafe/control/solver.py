@@ -157,7 +157,7 @@ class QPSolver:
             if why_not is None:
                 self._core = osqp_capi.CApiWorkspace(
                     qp.P_csc(), qp.cost_linear, qp.A_csc(), qp.l, qp.u, qp.Px, qp.Ax,
-                    {k: int(v) if isinstance(v, bool) else v for k, v in self.settings.items()},
+                    self.settings,
                 )  # fmt: skip
                 self.interface = "c_api"
             else:
