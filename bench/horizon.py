@@ -82,13 +82,12 @@ def run_variant(robot, models, base, horizon: int, dt: float) -> dict:
         value = getattr(cfg.control, key) * factor
         c = cfg.model_copy(update={"control": cfg.control.model_copy(update={key: value})})
         rec = run_scenario(robot, models, c, SCENARIOS[PERTURBED])
+        r = metrics(PERTURBED, rec, c.control.contact_force_max)
         perturbed.append(
             {
                 "setting": f"{key} x {factor}",
-                "min_arm_distance_mm": float(rec.min_arm_distance * 1e3),
-                "ticks_over_limits": int(
-                    sum(v for k, v in rec.violations.items() if k != "arm_distance")
-                ),
+                "min_arm_distance_mm": r["min_arm_distance_mm"],
+                "ticks_over_limits": r["ticks_over_limits"],
                 "fails": fails(rec, margin),
             }
         )
