@@ -45,8 +45,9 @@ import sys
 import time
 from pathlib import Path
 
+import _host  # bench/ is the script's folder
 import numpy as np
-from _serve_harness import machine, percentiles, write_report  # bench/ is the script's folder
+from _serve_harness import machine, percentiles, write_report
 
 
 # ----------------------------------------------------------------------------- operator
@@ -198,11 +199,13 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
     gate0 = (gate.runs, gate.deferred, gate.forced)
     counters0 = service.counters.as_dict()
     cpu0 = resource.getrusage(resource.RUSAGE_SELF)
+    host0 = _host.cpu_times()
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < duration:
         await asyncio.sleep(1.0)
         drain()
     elapsed = time.perf_counter() - t0
+    host = _host.host_share(host0, _host.cpu_times())
     cpu1 = resource.getrusage(resource.RUSAGE_SELF)
     load_cpu = load.cpu_percent() if load is not None else []
     missed, ticks = stats.missed_ticks - missed0, stats.ticks - ticks0
@@ -274,6 +277,7 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
         "physics_loop_us_per_tick": physics_means_us,
         "slack_jobs": slack_jobs,
         "late_ticks": late_ticks,
+        "host": host,
     }
 
 
@@ -297,6 +301,8 @@ def print_table(r: dict) -> None:
         f"missed {r['missed_ticks']} ({100 * r['missed_fraction']:.3f} %), "
         f"QP fallbacks {r['qp_fallbacks']}"
     )
+    if "host" in r:
+        print(f"  {_host.describe(r['host'])}")
     load = r.get("load", {"processes": 0})
     if load["processes"]:
         each = ", ".join(f"{c:.0f}" for c in load["cpu_percent_each"])

@@ -39,7 +39,8 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
-from _serve_harness import machine, percentiles  # bench/ is the script's folder
+from _host import cpu_times, describe, host_share  # bench/ is the script's folder
+from _serve_harness import machine, percentiles
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -259,7 +260,9 @@ def main(argv: list[str] | None = None) -> int:
         cfg = cfg.model_copy(update={"control": cfg.control.model_copy(update=over)})
 
     t0 = time.perf_counter()
+    host0 = cpu_times()
     res = run(cfg, args.ticks, args.warmup)
+    host = host_share(host0, cpu_times())
     wall = time.perf_counter() - t0
     both = res.pop("both_arms")
     gil = None if args.no_gil else gil_check()
@@ -296,6 +299,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     q = res["left"]["qp_size"]
     print(f"QP: n={q['n']} m={q['m']} nnz(P)={q['nnz_P']} nnz(A)={q['nnz_A']}; wall {wall:.1f} s")
+    print(describe(host))
     if gil:
         for k, g in gil.items():
             print(
@@ -315,6 +319,7 @@ def main(argv: list[str] | None = None) -> int:
                 "platform": platform.platform(),
             },
             "cpu": machine()["cpu"],
+            "host": host,
             "config": {
                 "rate_hz": cc.rate_hz,
                 "horizon": cc.horizon,

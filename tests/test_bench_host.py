@@ -1,0 +1,73 @@
+"""bench/_host.py: the steal time the benchmarks print beside every number (named cases)."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+_spec = importlib.util.spec_from_file_location(
+    "bench_host", Path(__file__).resolve().parents[1] / "bench" / "_host.py"
+)
+host = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(host)
+
+# user nice system idle iowait irq softirq steal guest guest_nice
+BEFORE = """cpu  1000 10 200 5000 50 0 40 100 0 0
+cpu0 500 5 100 2500 25 0 20 50 0 0
+cpu1 500 5 100 2500 25 0 20 50 0 0
+intr 18078232 0 0
+ctxt 26161762
+"""
+# 1 s on two vCPUs: cpu0 gave 40 of its 100 jiffies to another guest, cpu1 none.
+AFTER = """cpu  1055 10 220 5080 50 0 45 140 0 0
+cpu0 530 5 110 2515 25 0 25 90 0 0
+cpu1 525 5 110 2565 25 0 20 50 0 0
+intr 18078999 0 0
+"""
+
+
+def test_steal_busy_and_idle_per_vcpu():
+    share = host.host_share(host.cpu_times(BEFORE), host.cpu_times(AFTER))
+    assert share["cpu0"] == pytest.approx({"steal": 40.0, "busy": 45.0, "idle": 15.0})
+    assert share["cpu1"] == pytest.approx({"steal": 0.0, "busy": 35.0, "idle": 65.0})
+    assert share["all"] == pytest.approx({"steal": 20.0, "busy": 40.0, "idle": 40.0})
+    line = host.describe(share)
+    assert "host steal 20.0 %" in line and "cpu0 40.0 %" in line and "cpu1 0.0 %" in line
+
+
+@pytest.mark.parametrize(
+    "before, after",
+    [
+        pytest.param(None, BEFORE, id="no-proc-stat-before"),
+        pytest.param(BEFORE, None, id="no-proc-stat-after"),
+        pytest.param(BEFORE, BEFORE, id="no-time-passed"),
+        pytest.param(BEFORE, BEFORE.replace("cpu1 ", "cpu7 "), id="other-vcpus"),
+        pytest.param(BEFORE, AFTER.replace("25 0 25 90", "25 0 15 100"), id="counter-went-back"),
+    ],
+)
+def test_snapshots_that_do_not_make_a_window(before, after):
+    b = None if before is None else host.cpu_times(before)
+    a = None if after is None else host.cpu_times(after)
+    assert host.host_share(b, a) is None
+    assert host.describe(None) == "host steal: unknown (no /proc/stat)"
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        pytest.param("", id="empty"),
+        pytest.param("cpu  1 2 3\n", id="short-line"),
+        pytest.param("cpu  1 2 3 x 5 6 7 8\n", id="not-a-number"),
+    ],
+)
+def test_unreadable_stat_is_none(text):
+    assert host.cpu_times(text) is None
+
+
+def test_this_machine_reads():
+    """Where /proc/stat exists (Linux CI), a real snapshot has the total and every vCPU."""
+    snap = host.cpu_times()
+    if snap is None:
+        pytest.skip("no /proc/stat here")
+    assert "cpu" in snap and "cpu0" in snap
+    assert all(len(v) == 8 for v in snap.values())
