@@ -4,7 +4,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from cafe.control import ArmController, ControlSetupError, ControlStatus
+from cafe.control import ArmController, ControlSetupError, ControlStatus, qp_kernel
 from cafe.control.qp import _prediction_coefficients
 from cafe.robot.panda import load_arm_model
 
@@ -325,6 +325,56 @@ def test_non_finite_input_holds_the_last_torque(ctl):
     assert np.isfinite(tau).all()
     assert ctl.compute(q, np.zeros(NV), target, tau) is ControlStatus.SOLVED
     assert ctl.counts[ControlStatus.FALLBACK_NAN] == 2 and ctl.fallbacks == 2
+
+
+@pytest.mark.parametrize(
+    "where",
+    ["q_observed", "qd_observed", "target_rotation", "target_translation_inf"],
+)
+def test_non_finite_input_through_observe_and_the_target_holds(ctl, where):
+    """The checks `observe` and `compute` run on their owned copies (the compiled
+    `all_finite`): a NaN/inf in the observed state or anywhere in the target pose holds the
+    last torque, and the model terms keep the last finite state."""
+    q, qd = ctl.q_home.copy(), np.zeros(NV)
+    ctl.reset(q)
+    target = ctl._home_target()
+    tau = np.zeros(NV)
+    assert ctl.observe(q, qd)
+    assert ctl.compute(q, qd, target, tau, observed=True) is ControlStatus.SOLVED
+    last, M_last = tau.copy(), ctl.terms.M.copy()
+    bad_q, bad_qd = q.copy(), qd.copy()
+    if where == "q_observed":
+        bad_q[6] = np.nan
+    elif where == "qd_observed":
+        bad_qd[0] = -np.inf
+    elif where == "target_rotation":
+        R = target.rotation.copy()
+        R[2, 1] = np.nan
+        target = pin.SE3(R, target.translation)
+    else:
+        target = pin.SE3(target.rotation, np.array([0.3, np.inf, 1.0]))
+    observed = ctl.observe(bad_q, bad_qd)
+    assert observed == where.startswith("target")
+    assert ctl.compute(bad_q, bad_qd, target, tau, observed=observed) is ControlStatus.FALLBACK_NAN
+    np.testing.assert_array_equal(tau, last)
+    if not observed:
+        np.testing.assert_array_equal(ctl.terms.M, M_last)
+
+
+@pytest.mark.skipif(not qp_kernel.AVAILABLE, reason="numba kernels off")
+@pytest.mark.parametrize(
+    "a, b, expected",
+    [
+        pytest.param(np.zeros(7), np.ones(7), True, id="finite-vectors"),
+        pytest.param(np.zeros(3), np.eye(3), True, id="finite-pose"),
+        pytest.param(np.array([0.0, np.nan, 0.0]), np.eye(3), False, id="nan-first"),
+        pytest.param(np.zeros(3), np.diag([1.0, np.inf, 1.0]), False, id="inf-in-matrix"),
+        pytest.param(np.zeros(7), np.full(7, -np.inf), False, id="minus-inf"),
+        pytest.param(np.full(7, 1e308), np.full(7, 1e308), True, id="huge-but-finite"),
+    ],
+)
+def test_all_finite_kernel(a, b, expected):
+    assert qp_kernel.all_finite(a, b) is expected
 
 
 def test_stats_and_setup_errors(cfg, model_left):

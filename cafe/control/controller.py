@@ -51,6 +51,11 @@ class ControlStatus(enum.Enum):
 _STATUSES = tuple(ControlStatus)
 
 
+def _all_finite_numpy(a: np.ndarray, b: np.ndarray) -> bool:
+    """`qp_kernel.all_finite` in numpy (numba off)."""
+    return bool(np.isfinite(a).all() and np.isfinite(b).all())
+
+
 class ArmController:
     """MPC impedance controller of one arm (`side`), in the world frame.
 
@@ -183,6 +188,11 @@ class ArmController:
         self._observed = False
         self._obs_q = np.zeros(NV)
         self._obs_qd = np.zeros(NV)
+        self._p_t = np.zeros(3)
+        self._R_t = np.eye(3)
+        # The input checks: one compiled call per pair of arrays (owned copies, so its
+        # types never change), else numpy.
+        self._finite = qp_kernel.all_finite if qp_kernel.AVAILABLE else _all_finite_numpy
 
         # Build once at home so that OSQP's scaling sees representative data.
         target = self._home_target()
@@ -232,6 +242,7 @@ class ArmController:
         from the cache, seconds without one). Leaves no state behind."""
         self.observe(self.q_home, np.zeros(NV))
         self._observed = False
+        self._finite(self._p_t, self._R_t)  # the target check's types (observe: the state's)
         tau, cmd = self.terms.h.copy(), self.terms.h - self.terms.g
         self.guard.apply(self.terms, self._obs_q, self._obs_qd, tau, cmd)
         dist = self.distances
@@ -272,13 +283,15 @@ class ArmController:
     def observe(self, q: np.ndarray, qd: np.ndarray) -> bool:
         """Update the model terms and capsules at the measured (q [rad], q̇ [rad/s]) ahead
         of `compute` (which then skips it), so that another arm can use this arm's capsules
-        as obstacles in the same tick. False (nothing updated) for non-finite input."""
-        if not (np.isfinite(q).all() and np.isfinite(qd).all()):
-            return False
+        as obstacles in the same tick. False for non-finite input: the model terms and
+        capsules keep the last finite state."""
         # Own copies first: the compiled kernels then always see the same array types (a
         # read-only or float32 caller array would compile a new variant inside a tick).
         self._obs_q[:] = q
         self._obs_qd[:] = qd
+        if not self._finite(self._obs_q, self._obs_qd):
+            self._observed = False  # the copies are not a state that was observed
+            return False
         self.terms.update(self._obs_q, self._obs_qd)
         self.capsules.update(self.terms.data, self._obs_qd)
         self._observed = True
@@ -324,16 +337,18 @@ class ArmController:
         if not self._initialised:
             self.reset(q if np.all(np.isfinite(q)) else self.q_home)
         tau = self._tau
-        p_t = T_world_target.translation
-        R_t = T_world_target.rotation
+        # Owned copies of the target (pinocchio hands out new arrays): fixed types for the
+        # compiled check and kernels.
+        p_t, R_t = self._p_t, self._R_t
+        p_t[:] = T_world_target.translation
+        R_t[:] = T_world_target.rotation
         self.held_back = False
         self.impact_limited = False
         # observe() accepted (q, q̇) only if they were finite: no need to check them again.
         known = observed and self._observed
         if not (
             (known or (np.isfinite(q).all() and np.isfinite(qd).all()))
-            and np.isfinite(p_t).all()
-            and np.isfinite(R_t).all()
+            and self._finite(p_t, R_t)
             and (twist_world_target is None or np.isfinite(twist_world_target).all())
         ):
             # Nothing trustworthy to compute from: hold the last torque.

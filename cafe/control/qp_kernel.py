@@ -574,6 +574,20 @@ def guard_values(
 
 
 @njit(cache=True, nogil=True)
+def all_finite(a, b):
+    """Whether every entry of the arrays `a` and `b` is finite: the controller's input
+    checks, one call for a pair (`np.isfinite(x).all()` costs ~2.6 µs of ufunc dispatch per
+    small array on the 2-core AMD VM, this ~0.5 µs for both)."""
+    for v in a.flat:
+        if not np.isfinite(v):
+            return False
+    for v in b.flat:
+        if not np.isfinite(v):
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
 def solved_torque(M, h, x, qd, dt, tau, qdd_prev, tau_qp, qd_next):
     """`ArmController._solved_torque`: τ = M q̈_0 + h (q̈_0 = x[:7]); if every entry is
     finite, also q̈_prev = q̈_0, τ_qp = τ, q̇_next = q̇ + Δt q̈_0. Returns whether it is."""
