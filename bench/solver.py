@@ -14,7 +14,8 @@ After a warm-up, every tick records with `time.perf_counter_ns`:
 - `both arms`: the whole `BimanualController.compute()` (both arms, one tick) — the
   figure issue #12's target is about; `both arms CPU` is the same call's thread CPU time
   (`time.thread_time_ns`), which excludes time the thread was descheduled on a busy
-  machine (compare it across runs when the wall-clock p50s are noisy);
+  machine (compare it across runs when the wall-clock p50s are noisy); `both arms OSQP`
+  the two arms' `solve` of the same tick added (what OSQP alone leaves of a budget);
 - OSQP iterations and the status counts (fallbacks).
 
 It also checks whether OSQP releases the GIL: a thread runs long solves while the main
@@ -118,6 +119,9 @@ def run(cfg, ticks: int, warmup: int) -> dict:
         "both_arms": {
             "compute_us": percentiles(both_ns / 1e3),
             "compute_cpu_us": percentiles(both_cpu_ns / 1e3),
+            # OSQP's share of the same ticks (both arms' update + solve, per tick): the
+            # floor the rest of the controller sits on.
+            "solve_us": percentiles(sum(solve_ns.values()) / 1e3),
         }
     }
     for s, c in ctl.items():
@@ -291,7 +295,11 @@ def main(argv: list[str] | None = None) -> int:
             )
         counts = ", ".join(f"{k} {v}" for k, v in r["status_counts"].items())
         print(f"{s:6s} status: {counts}")
-    for key, label in (("compute_us", "both arms [us]"), ("compute_cpu_us", "both arms CPU [us]")):
+    for key, label in (
+        ("compute_us", "both arms [us]"),
+        ("compute_cpu_us", "both arms CPU [us]"),
+        ("solve_us", "both arms OSQP [us]"),
+    ):
         st = both[key]
         print(
             f"{'both':6s} {label:22s} {st['p50']:8.1f} {st['p95']:8.1f} "
