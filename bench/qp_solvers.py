@@ -40,32 +40,12 @@ from _serve_harness import machine, percentiles, write_report
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from cafe.config import load_config  # noqa: E402
 from cafe.control import osqp_capi  # noqa: E402
-from cafe.control.solver import ALPHA, CHECK_DUALGAP  # noqa: E402
 
 BIG = 1e20
 """|bound| beyond which a row side is open (OSQP's infinity is 1e30)."""
-
-
-def osqp_settings() -> dict:
-    """`QPSolver`'s settings for the shipped config, time limit raised (no load effect)."""
-    cc = load_config().control
-    return dict(
-        warm_starting=True,
-        polishing=False,
-        time_limit=0.1,
-        eps_abs=cc.eps_abs,
-        eps_rel=cc.eps_rel,
-        max_iter=cc.max_iter,
-        check_termination=5,
-        rho=0.1,
-        adaptive_rho=1,
-        adaptive_rho_interval=25,
-        scaling=cc.osqp_scaling,
-        alpha=ALPHA,
-        check_dualgap=int(CHECK_DUALGAP),
-    )
+OSQP_SETTINGS = osqp_sweep.BASE | osqp_sweep.shipped()
+"""What `QPSolver` ships, time limit raised (the sweep's 'shipped' variant)."""
 
 
 def replay(st: dict, solvers: list[str]) -> dict:
@@ -79,7 +59,7 @@ def replay(st: dict, solvers: list[str]) -> dict:
     Px, Ax, q, l, u = Px0.copy(), Ax0.copy(), q0.copy(), l0.copy(), u0.copy()
     ws = osqp_capi.CApiWorkspace(
         sp.csc_matrix((Px.copy(), Pi, Pp), shape=(n, n)), q,
-        sp.csc_matrix((Ax.copy(), Ai, Ap), shape=(m, n)), l, u, Px, Ax, osqp_settings(),
+        sp.csc_matrix((Ax.copy(), Ai, Ap), shape=(m, n)), l, u, Px, Ax, OSQP_SETTINGS,
     )  # fmt: skip
     P_col = np.repeat(np.arange(n), np.diff(Pp))
     A_col = np.repeat(np.arange(n), np.diff(Ap))
@@ -213,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
             "command": " ".join(["python", "bench/qp_solvers.py", *(argv or sys.argv[1:])]),
             "machine": machine(),
             "host": host,
-            "osqp_settings": osqp_settings(),
+            "osqp_settings": OSQP_SETTINGS,
         }
         write_report(doc, str(args.json))
     return 0
