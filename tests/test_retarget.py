@@ -7,6 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from cafe.retarget.mapping import (
+    _norm3,
     clip_position,
     fine_rotation_step,
     matrix_to_quat_wxyz,
@@ -16,6 +17,7 @@ from cafe.retarget.mapping import (
     rotate_toward,
     rotation_angle,
     step_toward,
+    step_toward_parts,
 )
 
 SIDES = ["left", "right"]
@@ -169,3 +171,25 @@ def test_relative_target_applies_scaled_displacement_and_world_rotation():
         # No hand motion → the clutch pose.
         T0 = relative_target(T_clutch, p0, R_h0, p0, R_h0, scale, np.eye(3))
         assert T0.isApprox(T_clutch, 1e-12)
+
+
+def test_norm3_is_numpys_norm_bit_for_bit():
+    """`_norm3` (the retargeter's per-tick ‖w‖) returns exactly `np.linalg.norm`'s value,
+    so the faster form changes no target: seeded vectors over many magnitudes."""
+    rng = np.random.default_rng(12)
+    for v in rng.standard_normal((2000, 3)) * 10.0 ** rng.uniform(-9, 3, (2000, 1)):
+        assert _norm3(v) == float(np.linalg.norm(v))
+
+
+def test_step_toward_parts_leave_the_inputs_alone():
+    """The parts form returns new arrays even when nothing is clipped: the caller passes
+    views into `pin.SE3` objects it keeps (the retargeter's current and goal pose)."""
+    Ta, Tb = pin.SE3.Random(), pin.SE3.Random()
+    Tb0 = Tb.copy()
+    R, p = step_toward_parts(Ta.rotation, Ta.translation, Tb.rotation, Tb.translation, 1e3, 1e3)
+    np.testing.assert_array_equal(R, Tb0.rotation)  # within both bounds: the goal itself
+    np.testing.assert_array_equal(p, Tb0.translation)
+    R[0, 0] += 1.0
+    p[0] += 1.0
+    np.testing.assert_array_equal(Tb.rotation, Tb0.rotation)
+    np.testing.assert_array_equal(Tb.translation, Tb0.translation)

@@ -47,7 +47,7 @@ from cafe.retarget.mapping import (
     relative_target,
     rotate_toward,
     rotation_angle,
-    step_toward,
+    step_toward_parts,
 )
 from cafe.retarget.modes import Mode
 from cafe.robot.frames import Derived
@@ -293,20 +293,19 @@ class ArmRetargeter:
     def _transition(self, t: float, dt: float) -> None:
         mode = self._mode
         held = self._fine_held
-        R_now = self._T_world_ee.rotation
         if self._family == "natural":
             self._mode = Mode.NATURAL
         elif self._family == "coarse_to_fine":
             if held and mode in (Mode.NATURAL, Mode.RECOVERING):
                 # Eq. 5 at t0: record the current target orientation.
-                self._R_world_fine = R_now.copy()
+                self._R_world_fine = self._T_world_ee.rotation.copy()
                 self._mode = Mode.FINE
             elif mode is Mode.FINE and held:
                 self._R_world_fine = fine_rotation_step(
                     self._R_world_fine, self._stick_now(t), dt, self._s1, self._s2
                 )
             elif mode is Mode.FINE:
-                self._R_world_rec = R_now.copy()
+                self._R_world_rec = self._T_world_ee.rotation.copy()
                 self._mode = Mode.RECOVERING
             if self._mode is Mode.RECOVERING:
                 self._recover(dt)
@@ -355,16 +354,15 @@ class ArmRetargeter:
     def _track(self, T_des: pin.SE3, dt: float) -> None:
         """Clip the desired pose to the workspace box, then take a speed-bounded step."""
         p_des = clip_position(T_des.translation, self._box_lo, self._box_hi)
-        T_goal = pin.SE3(T_des.rotation, p_des)
+        R_des = T_des.rotation
         if self._converging:
             v, w = self._v_eng, self._w_eng
         else:
             v, w = self._v_max, self._w_max
-        self._T_world_ee = step_toward(self._T_world_ee, T_goal, v * dt, w * dt)
+        T = self._T_world_ee
+        R, p = step_toward_parts(T.rotation, T.translation, R_des, p_des, v * dt, w * dt)
+        self._T_world_ee = pin.SE3(R, p)
         if self._converging:
-            d = self._T_world_ee.translation - p_des
-            if (
-                math.sqrt(float(d @ d)) < self._tol
-                and rotation_angle(self._T_world_ee.rotation, T_goal.rotation) < self._snap
-            ):
+            d = p - p_des
+            if math.sqrt(float(d @ d)) < self._tol and rotation_angle(R, R_des) < self._snap:
                 self._converging = False

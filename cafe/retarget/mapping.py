@@ -79,9 +79,15 @@ def fine_rotation_step(
     return R_ab_ee @ pin.exp3(theta2 * _E_Y) @ pin.exp3(theta1 * _E_Z)
 
 
+def _norm3(w: np.ndarray) -> float:
+    """‖w‖ of a 3-vector: the same value as `np.linalg.norm` (√(w·w), the same dot),
+    without its ~3 µs of dispatch per call (each arm's target step runs this every tick)."""
+    return math.sqrt(float(w @ w))
+
+
 def rotation_angle(R_a: np.ndarray, R_b: np.ndarray) -> float:
     """Geodesic distance between two rotations [rad], in [0, π]."""
-    return float(np.linalg.norm(pin.log3(R_a.T @ R_b)))
+    return _norm3(pin.log3(R_a.T @ R_b))
 
 
 def rotate_toward(R_from: np.ndarray, R_to: np.ndarray, max_angle: float) -> np.ndarray:
@@ -90,7 +96,7 @@ def rotate_toward(R_from: np.ndarray, R_to: np.ndarray, max_angle: float) -> np.
     Returns `R_to` itself when it is within `max_angle`.
     """
     w = pin.log3(R_from.T @ R_to)
-    angle = float(np.linalg.norm(w))
+    angle = _norm3(w)
     if angle <= max_angle:
         return R_to.copy()
     return R_from @ pin.exp3(w * (max_angle / angle))
@@ -102,13 +108,31 @@ def step_toward(T_from: pin.SE3, T_to: pin.SE3, max_distance: float, max_angle: 
     Translation moves on the straight line, rotation on the SO(3) geodesic; the two are
     bounded independently (each saturates on its own). Both poses in the same frame.
     """
-    d = T_to.translation - T_from.translation
-    dist = math.sqrt(float(d @ d))
+    R, p = step_toward_parts(
+        T_from.rotation, T_from.translation, T_to.rotation, T_to.translation,
+        max_distance, max_angle,
+    )  # fmt: skip
+    return pin.SE3(R, p)
+
+
+def step_toward_parts(
+    R_from: np.ndarray,
+    p_from: np.ndarray,
+    R_to: np.ndarray,
+    p_to: np.ndarray,
+    max_distance: float,
+    max_angle: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """`step_toward` on rotations and positions: (R, p), new arrays (the inputs may be
+    views into a `pin.SE3`). The retargeter's tick calls this form: it saves building
+    the goal as an SE3 first (~3 µs per arm on the 2-core AMD VM)."""
+    d = p_to - p_from
+    dist = _norm3(d)
     if dist <= max_distance:
-        p = T_to.translation.copy()
+        p = p_to.copy()
     else:
-        p = T_from.translation + d * (max_distance / dist)
-    return pin.SE3(rotate_toward(T_from.rotation, T_to.rotation, max_angle), p)
+        p = p_from + d * (max_distance / dist)
+    return rotate_toward(R_from, R_to, max_angle), p
 
 
 def clip_position(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
