@@ -1,0 +1,269 @@
+"""Issue 12's targets in one command: the issue's runs one after another, each judged.
+
+    python bench/targets.py                                   # ~17 min on the 2-core VM
+    python bench/targets.py --json bench/results/targets.json
+    python bench/targets.py --runs loop,khz                   # some of the runs
+    python bench/targets.py --duration 20 --demo-duration 60  # shorter: a smoke run only
+
+The runs (each in its own process, in this order; nothing else should run meanwhile):
+
+    loop     bench/loop.py --duration 60                   compute both arms p99 ≤ 400 µs,
+                                                           whole tick p99 ≤ 600 µs,
+                                                           lateness p99 ≤ 50 µs,
+                                                           pose → command p99 ≤ 2.5 ms
+    demo     cafe serve --demo --duration 600              0 missed ticks
+    load_rt  bench/loop.py --duration 60 --load 1 --realtime   missed ≤ 0.1 %
+    load     bench/loop.py --duration 60 --load 1          reported (realtime off)
+    khz      bench/loop.py --duration 60 --rate-hz 1000    missed ≤ 0.1 %, lateness p99 ≤ 50 µs
+
+One row per target: the measured value, the limit, met or NOT met, and the host's steal
+over that run (`bench/_host.py`: on a VM, the share of the run's time the hypervisor gave
+to another guest; compare runs only at similar steal; for the loop runs that of
+`bench/loop.py`'s measured window, for the demo that of the whole process). The targets
+are the issue's; they are judged here, in a benchmark, never in a test. Shorter runs than
+the issue's are labelled as such in the table: they are no verdict.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import tempfile
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import _host  # bench/ is the script's folder
+from _serve_harness import machine, write_report
+
+ROOT = Path(__file__).resolve().parents[1]
+
+LOOP_S = 60.0
+"""The issue's measured time for every `bench/loop.py` run [s]."""
+DEMO_S = 600.0
+"""The issue's `cafe serve --demo` run [s]."""
+
+RUNS = ("loop", "demo", "load_rt", "load", "khz")
+
+
+@dataclass
+class Row:
+    """One target of one run."""
+
+    run: str
+    target: str
+    measured: float | None
+    """In `unit`; None where the run did not report it."""
+    limit: float | None
+    """None: reported only (no target)."""
+    unit: str
+    steal: float | None
+    """Host steal over the run [% of the vCPU time], None where unknown."""
+    full_length: bool
+    """The run was as long as the issue's; a shorter one is no verdict."""
+
+    @property
+    def met(self) -> bool | None:
+        if self.limit is None or self.measured is None:
+            return None
+        return self.measured <= self.limit
+
+    def verdict(self) -> str:
+        met = self.met
+        if met is None:
+            return "reported" if self.limit is None else "no value"
+        word = "met" if met else "NOT met"
+        return word if self.full_length else f"({word}: short run)"
+
+
+def loop_args(name: str, duration: float) -> list[str]:
+    """`bench/loop.py` arguments of a loop run."""
+    extra = {
+        "loop": [],
+        "load_rt": ["--load", "1", "--realtime"],
+        "load": ["--load", "1"],
+        "khz": ["--rate-hz", "1000"],
+    }[name]
+    return ["--duration", f"{duration:g}", *extra]
+
+
+def _p99(result: dict, key: str, scale: float = 1.0) -> float | None:
+    block = result.get(key) or {}
+    value = block.get("p99")
+    return None if value is None else float(value) * scale
+
+
+def judge_loop(name: str, result: dict, full_length: bool) -> list[Row]:
+    """The issue's targets for one `bench/loop.py --json` result."""
+    steal = ((result.get("host") or {}).get("all") or {}).get("steal")
+    missed = result.get("missed_fraction")
+    missed_pct = None if missed is None else 100.0 * float(missed)
+
+    def row(target, measured, limit, unit):
+        return Row(name, target, measured, limit, unit, steal, full_length)
+
+    if name == "loop":
+        return [
+            row("control compute, both arms, p99", _p99(result, "compute_both_arms_us"), 400, "us"),
+            row("whole tick p99", _p99(result, "tick_us"), 600, "us"),
+            row("tick lateness p99", _p99(result, "lateness_us"), 50, "us"),
+            row("pose -> command p99", _p99(result, "pose_to_command_us", 1e-3), 2.5, "ms"),
+            row("missed ticks", missed_pct, None, "%"),
+        ]
+    if name == "load_rt":
+        return [row("missed ticks, --load 1, realtime", missed_pct, 0.1, "%")]
+    if name == "load":
+        return [row("missed ticks, --load 1, realtime off", missed_pct, None, "%")]
+    if name == "khz":
+        return [
+            row("missed ticks at 1 kHz", missed_pct, 0.1, "%"),
+            row("tick lateness p99 at 1 kHz", _p99(result, "lateness_us"), 50, "us"),
+        ]
+    raise ValueError(f"not a loop run: {name!r}; expected one of {RUNS}")
+
+
+_STATUS = re.compile(r"^\[cafe\] t=\s*([\d.]+)s rate=\s*([\d.]+)Hz .*?missed=(\d+) fallbacks=(\d+)")
+_LATE = re.compile(r"^cafe: (\d+) ticks more than \d+ us late(?:, (\d+) missed)?")
+
+
+def parse_serve(text: str) -> dict:
+    """What `cafe serve --demo` printed: its last status line (time, rate, missed ticks,
+    QP fallbacks) and its exit line on late ticks. Raises ValueError naming what is
+    missing (a crashed or interrupted run)."""
+    status = late = None
+    for line in text.splitlines():
+        m = _STATUS.match(line)
+        if m:
+            status = m
+        m = _LATE.match(line)
+        if m:
+            late = m
+    if status is None:
+        raise ValueError("no '[cafe] t=... missed=... fallbacks=...' status line in the output")
+    if late is None:
+        raise ValueError("no 'cafe: N ticks more than ... us late' line (did it stop cleanly?)")
+    return {
+        "t_s": float(status.group(1)),
+        "rate_hz": float(status.group(2)),
+        "missed_ticks": int(status.group(3)),
+        "qp_fallbacks": int(status.group(4)),
+        "late_ticks": int(late.group(1)),
+        "late_missed": int(late.group(2) or 0),
+        "stopped_cleanly": "cafe: stopped (arms held)" in text,
+    }
+
+
+def judge_demo(result: dict, steal: float | None, full_length: bool) -> list[Row]:
+    missed = result.get("missed_ticks")
+    return [
+        Row("demo", "missed ticks, cafe serve --demo", None if missed is None else float(missed),
+            0, "ticks", steal, full_length),
+    ]  # fmt: skip
+
+
+def _run(cmd: list[str], timeout: float) -> tuple[subprocess.CompletedProcess, dict | None]:
+    before = _host.cpu_times()
+    proc = subprocess.run(
+        cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout, check=False
+    )
+    return proc, _host.host_share(before, _host.cpu_times())
+
+
+def run_loop(name: str, duration: float) -> dict:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "loop.json"
+        cmd = [sys.executable, "bench/loop.py", *loop_args(name, duration), "--json", str(out)]
+        proc, _ = _run(cmd, timeout=duration + 240)
+        if proc.returncode != 0 or not out.is_file():
+            tail = (proc.stdout + proc.stderr).strip().splitlines()[-5:]
+            raise RuntimeError(f"{' '.join(cmd[1:])} failed (rc {proc.returncode}): {tail}")
+        return json.loads(out.read_text())
+
+
+def run_demo(duration: float) -> tuple[dict, float | None]:
+    cmd = [sys.executable, "-m", "cafe", "serve", "--demo", "--duration", f"{duration:g}"]
+    proc, share = _run(cmd, timeout=duration + 240)
+    result = parse_serve(proc.stdout)
+    result["returncode"] = proc.returncode
+    steal = None if share is None else share["all"]["steal"]
+    return result, steal
+
+
+def _number(v: float) -> str:
+    """1336.6 → '1337', 2.62 → '2.62', 0.0005 → '0.0005' (no exponents in the table)."""
+    return f"{v:.0f}" if abs(v) >= 100 else f"{v:.3g}" if abs(v) >= 1e-3 else f"{v:.2g}"
+
+
+def table(rows: list[Row]) -> str:
+    lines = [
+        f"{'run':8s} {'target':40s} {'measured':>10s} {'limit':>8s} {'unit':5s} "
+        f"{'steal':>6s}  verdict",
+        "-" * 96,
+    ]
+    for r in rows:
+        measured = "-" if r.measured is None else _number(r.measured)
+        limit = "-" if r.limit is None else f"{r.limit:g}"
+        steal = "?" if r.steal is None else f"{r.steal:.1f}%"
+        lines.append(
+            f"{r.run:8s} {r.target:40s} {measured:>10s} {limit:>8s} {r.unit:5s} "
+            f"{steal:>6s}  {r.verdict()}"
+        )
+    return "\n".join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", default=",".join(RUNS), help=f"comma-separated, of {RUNS}")
+    ap.add_argument("--duration", type=float, default=LOOP_S, help="each loop run [s]")
+    ap.add_argument("--demo-duration", type=float, default=DEMO_S, help="the demo run [s]")
+    ap.add_argument("--json", default=None, help="also write the results here")
+    args = ap.parse_args()
+    runs = [r.strip() for r in args.runs.split(",") if r.strip()]
+    unknown = [r for r in runs if r not in RUNS]
+    if unknown:
+        ap.error(f"--runs: unknown {unknown}; expected some of {', '.join(RUNS)}")
+
+    m = machine()
+    print(f"cafe targets (issue 12) — {m['cpu']} ({m['cores']} cores); runs: {', '.join(runs)}")
+    rows: list[Row] = []
+    results: dict[str, dict] = {}
+    for name in runs:
+        # A run that fails is reported ("no value") and the others still run.
+        if name == "demo":
+            print(f"  demo: cafe serve --demo --duration {args.demo_duration:g} ...", flush=True)
+            try:
+                result, steal = run_demo(args.demo_duration)
+            except (ValueError, subprocess.TimeoutExpired) as exc:
+                print(f"  demo: no result: {exc}")
+                result, steal = {"error": str(exc)}, None
+            results[name] = {**result, "steal": steal}
+            rows += judge_demo(result, steal, args.demo_duration >= DEMO_S)
+        else:
+            print(f"  {name}: bench/loop.py {' '.join(loop_args(name, args.duration))} ...",
+                  flush=True)  # fmt: skip
+            try:
+                result = run_loop(name, args.duration)
+            except (RuntimeError, subprocess.TimeoutExpired) as exc:
+                print(f"  {name}: no result: {exc}")
+                result = {"error": str(exc)}
+            results[name] = result
+            rows += judge_loop(name, result, args.duration >= LOOP_S)
+    print()
+    print(table(rows))
+    if args.json:
+        write_report(
+            {
+                "machine": m,
+                "command": "python bench/targets.py " + " ".join(sys.argv[1:]),
+                "targets": [{**asdict(r), "met": r.met, "verdict": r.verdict()} for r in rows],
+                "runs": results,
+            },
+            args.json,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,163 @@
+"""bench/targets.py: how issue 12's runs are judged (fixed results, named cases).
+
+The runs themselves are benchmarks (minutes each, machine-dependent) and never run here;
+what is tested is that a given result gets the right verdict and that `cafe serve`'s
+output is read correctly, including a crashed or interrupted run.
+"""
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCH = Path(__file__).resolve().parents[1] / "bench"
+# targets.py imports its neighbours (_host, _serve_harness); appended, so that no module
+# of bench/ shadows another one of the same name.
+sys.path.append(str(BENCH))
+_spec = importlib.util.spec_from_file_location("bench_targets", BENCH / "targets.py")
+targets = importlib.util.module_from_spec(_spec)
+sys.modules["bench_targets"] = targets  # dataclasses resolve annotations through it
+_spec.loader.exec_module(targets)
+
+
+def loop_result(compute=380.0, tick=590.0, late=40.0, pose_ms=2.4, missed=0.0005, steal=3.0):
+    """The keys of a `bench/loop.py --json` result that the judge reads (values in µs)."""
+    return {
+        "compute_both_arms_us": {"p50": 300.0, "p99": compute},
+        "tick_us": {"p50": 450.0, "p99": tick},
+        "lateness_us": {"p50": 0.3, "p99": late},
+        "pose_to_command_us": {"p50": 1600.0, "p99": pose_ms * 1e3},
+        "missed_fraction": missed,
+        "host": {"all": {"steal": steal, "busy": 50.0, "idle": 47.0}},
+    }
+
+
+def verdicts(rows):
+    return {r.target: r.verdict() for r in rows}
+
+
+def test_loop_run_within_every_limit():
+    rows = targets.judge_loop("loop", loop_result(), full_length=True)
+    assert verdicts(rows) == {
+        "control compute, both arms, p99": "met",
+        "whole tick p99": "met",
+        "tick lateness p99": "met",
+        "pose -> command p99": "met",
+        "missed ticks": "reported",
+    }
+    assert all(r.steal == 3.0 for r in rows)
+    assert rows[3].measured == pytest.approx(2.4) and rows[3].unit == "ms"
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "target"),
+    [
+        ("compute", 401.0, "control compute, both arms, p99"),
+        ("tick", 600.5, "whole tick p99"),
+        ("late", 1336.6, "tick lateness p99"),
+        ("pose_ms", 2.62, "pose -> command p99"),
+    ],
+    ids=["compute_over", "tick_over", "lateness_over", "pose_to_command_over"],
+)
+def test_loop_run_over_one_limit(field, value, target):
+    got = verdicts(targets.judge_loop("loop", loop_result(**{field: value}), full_length=True))
+    assert got[target] == "NOT met"
+    assert [t for t, v in got.items() if v == "NOT met"] == [target]
+
+
+def test_a_limit_itself_is_met():
+    rows = targets.judge_loop("loop", loop_result(compute=400.0, late=50.0), full_length=True)
+    assert rows[0].met is True and rows[2].met is True
+
+
+def test_short_run_is_no_verdict():
+    rows = targets.judge_loop("loop", loop_result(compute=900.0), full_length=False)
+    assert rows[0].verdict() == "(NOT met: short run)"
+    assert rows[1].verdict() == "(met: short run)"
+
+
+@pytest.mark.parametrize(
+    ("name", "missed", "expected"),
+    [
+        ("load_rt", 0.0009, {"missed ticks, --load 1, realtime": "met"}),
+        ("load_rt", 0.0264, {"missed ticks, --load 1, realtime": "NOT met"}),
+        ("load", 0.0187, {"missed ticks, --load 1, realtime off": "reported"}),
+        ("khz", 0.259, {"missed ticks at 1 kHz": "NOT met", "tick lateness p99 at 1 kHz": "met"}),
+    ],
+    ids=["realtime_under_0.1pct", "realtime_over", "realtime_off_reported", "1khz"],
+)
+def test_other_loop_runs(name, missed, expected):
+    rows = targets.judge_loop(name, loop_result(missed=missed), full_length=True)
+    assert verdicts(rows) == expected
+
+
+def test_a_failed_run_has_no_values():
+    rows = targets.judge_loop("loop", {"error": "bench/loop.py failed"}, full_length=True)
+    assert {r.verdict() for r in rows} == {"no value", "reported"}
+    assert all(r.measured is None and r.steal is None for r in rows)
+    (demo,) = targets.judge_demo({"error": "no status line"}, None, full_length=True)
+    assert demo.verdict() == "no value"
+
+
+def test_unknown_run_is_refused():
+    with pytest.raises(ValueError, match="expected one of"):
+        targets.judge_loop("demo", loop_result(), full_length=True)
+
+
+SERVE_OUTPUT = """\
+cafe serve: demo operator on 127.0.0.1
+[cafe] t=   2.0s rate= 499.0Hz late_p99=  898us compute_p99=  832us missed=3 fallbacks=1 \
+pose ok/bad=120/0 ctrl ok/bad=100/0 L=idle(0mm) R=idle(0mm)
+[cafe] t= 600.6s rate= 499.5Hz late_p99=  898us compute_p99=  832us missed=9759 fallbacks=1717 \
+pose ok/bad=35941/0 ctrl ok/bad=29951/0 L=hold(0mm) R=hold(0mm)
+cafe: 43455 ticks more than 100 us late, 9759 missed — overrun 13195 (5258 missed); stolen 25865
+cafe: physics: 186998 ticks on the native worker
+cafe: stopped (arms held)
+"""
+
+
+def test_serve_output_last_status_and_late_line():
+    got = targets.parse_serve(SERVE_OUTPUT)
+    assert got == {
+        "t_s": 600.6,
+        "rate_hz": 499.5,
+        "missed_ticks": 9759,
+        "qp_fallbacks": 1717,
+        "late_ticks": 43455,
+        "late_missed": 9759,
+        "stopped_cleanly": True,
+    }
+    (row,) = targets.judge_demo(got, 11.1, full_length=True)
+    assert (row.measured, row.limit, row.verdict()) == (9759.0, 0, "NOT met")
+
+
+def test_serve_output_without_late_ticks():
+    text = (
+        "[cafe] t= 600.1s rate= 500.0Hz late_p99=   20us compute_p99=  300us missed=0 "
+        "fallbacks=0 pose ok/bad=1/0 ctrl ok/bad=1/0 L=natural(1mm) R=natural(2mm)\n"
+        "cafe: 0 ticks more than 100 us late\ncafe: stopped (arms held)\n"
+    )
+    got = targets.parse_serve(text)
+    assert (got["missed_ticks"], got["late_ticks"], got["late_missed"]) == (0, 0, 0)
+    (row,) = targets.judge_demo(got, 0.5, full_length=True)
+    assert row.verdict() == "met"
+
+
+@pytest.mark.parametrize(
+    ("text", "missing"),
+    [
+        ("Traceback (most recent call last):\n  ...\nConfigError: bad key\n", "status line"),
+        (SERVE_OUTPUT.split("cafe: 43455")[0], "ticks more than"),
+    ],
+    ids=["crashed_at_start", "interrupted_before_exit_lines"],
+)
+def test_serve_output_incomplete(text, missing):
+    with pytest.raises(ValueError, match=missing):
+        targets.parse_serve(text)
+
+
+def test_loop_arguments_per_run():
+    assert targets.loop_args("loop", 60) == ["--duration", "60"]
+    assert targets.loop_args("load_rt", 60) == ["--duration", "60", "--load", "1", "--realtime"]
+    assert targets.loop_args("khz", 20.5) == ["--duration", "20.5", "--rate-hz", "1000"]
