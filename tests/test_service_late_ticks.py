@@ -280,16 +280,21 @@ async def test_a_long_tick_is_its_own_fault_and_every_missed_tick_is_attributed(
     assert sum(late.missed.values()) == stats.missed_ticks
 
 
-async def test_a_callback_burning_cpu_across_a_deadline_is_named():
-    """A callback scheduled right after tick 20 burns 6 ms of its own CPU time: the first
-    deadline inside it is late (by at least 4 ms) and its cause is that callback."""
+BURN_S = 0.02
+"""How long the burning callback below runs on the CPU [s]: ten periods, so that the host
+would have to steal more than that within ~25 ms to outweigh it."""
+
+
+async def burn_across_a_deadline() -> tuple[LoopStats, dict[str, float]]:
+    """One run of the control task in which a callback scheduled right after tick 20 burns
+    `BURN_S` of its own CPU time."""
     stats = LoopStats()
     burn: dict[str, float] = {}
     loop = asyncio.get_running_loop()
 
     def burner():
         t0, c0 = time.perf_counter(), time.thread_time()
-        while time.thread_time() - c0 < 0.006:
+        while time.thread_time() - c0 < BURN_S:
             pass
         burn["t0"], burn["t1"] = t0, time.perf_counter()
         stats.late.activity("burner", t0, burn["t1"])
@@ -300,12 +305,31 @@ async def test_a_callback_burning_cpu_across_a_deadline_is_named():
 
     task = ControlTask(lambda: None, 500.0, stats, after_tick=after_tick)
     await run_for(task, 40)
-    hit = [r for r in stats.late.records if burn["t0"] < r.deadline < burn["t1"]]
-    assert hit, list(stats.late.records)
-    first = min(hit, key=lambda r: r.deadline)
-    assert first.lateness >= 0.004 - 1e-9
-    assert (first.cause, first.culprit) == (LateCause.LOOP_WORK, "burner"), first
-    assert stats.late.culprits["burner"] >= 1
+    return stats, burn
+
+
+async def test_a_callback_burning_cpu_across_a_deadline_is_named():
+    """A callback that burns 20 ms of its own CPU time across a deadline: the first
+    deadline inside it is late by at least the burn less a period, and its cause is that
+    callback. The largest share of a lateness names its cause by design, so a run in which
+    the host took more of it than the callback (steal time on a VM: seen once in a
+    fresh-clone run, 5.3 ms stolen during a 6 ms burn) is no verdict on the naming; such a
+    run is shown in the failure message and the burn is repeated, three runs at most."""
+    seen = []
+    for _ in range(3):
+        stats, burn = await burn_across_a_deadline()
+        hit = [r for r in stats.late.records if burn["t0"] < r.deadline < burn["t1"]]
+        assert hit, list(stats.late.records)
+        first = min(hit, key=lambda r: r.deadline)
+        assert first.lateness >= BURN_S - 0.002 - 1e-9, first
+        assert first.on_cpu > 0.0, first  # the burn is measured on the CPU, whoever wins
+        if first.on_cpu < max(first.off_cpu, first.asleep):
+            seen.append(first)  # the host's share was larger: judged on another run
+            continue
+        assert (first.cause, first.culprit) == (LateCause.LOOP_WORK, "burner"), first
+        assert stats.late.culprits["burner"] >= 1
+        return
+    raise AssertionError(f"the host outweighed a {BURN_S * 1e3:.0f} ms burn in 3 runs: {seen}")
 
 
 async def test_slack_jobs_are_reported_by_name():
