@@ -163,19 +163,17 @@ def judge_demo(result: dict, steal: float | None, full_length: bool) -> list[Row
     ]  # fmt: skip
 
 
-def _run(cmd: list[str], timeout: float) -> tuple[subprocess.CompletedProcess, dict | None]:
-    before = _host.cpu_times()
-    proc = subprocess.run(
+def _run(cmd: list[str], timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run(
         cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout, check=False
     )
-    return proc, _host.host_share(before, _host.cpu_times())
 
 
 def run_loop(name: str, duration: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "loop.json"
         cmd = [sys.executable, "bench/loop.py", *loop_args(name, duration), "--json", str(out)]
-        proc, _ = _run(cmd, timeout=duration + 240)
+        proc = _run(cmd, timeout=duration + 240)  # bench/loop.py reports its own steal
         if proc.returncode != 0 or not out.is_file():
             tail = (proc.stdout + proc.stderr).strip().splitlines()[-5:]
             raise RuntimeError(f"{' '.join(cmd[1:])} failed (rc {proc.returncode}): {tail}")
@@ -184,7 +182,9 @@ def run_loop(name: str, duration: float) -> dict:
 
 def run_demo(duration: float) -> tuple[dict, float | None]:
     cmd = [sys.executable, "-m", "cafe", "serve", "--demo", "--duration", f"{duration:g}"]
-    proc, share = _run(cmd, timeout=duration + 240)
+    before = _host.cpu_times()
+    proc = _run(cmd, timeout=duration + 240)
+    share = _host.host_share(before, _host.cpu_times())
     result = parse_serve(proc.stdout)
     result["returncode"] = proc.returncode
     steal = None if share is None else share["all"]["steal"]

@@ -1,15 +1,10 @@
 """bench/_host.py: the steal time the benchmarks print beside every number (named cases)."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-_spec = importlib.util.spec_from_file_location(
-    "bench_host", Path(__file__).resolve().parents[1] / "bench" / "_host.py"
-)
-host = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(host)
+from tests.bench_helpers import load_bench
+
+host = load_bench("_host", "bench_host")
 
 # user nice system idle iowait irq softirq steal guest guest_nice
 BEFORE = """cpu  1000 10 200 5000 50 0 40 100 0 0

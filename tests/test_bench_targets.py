@@ -5,20 +5,11 @@ what is tested is that a given result gets the right verdict and that `cafe serv
 output is read correctly, including a crashed or interrupted run.
 """
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
 
-BENCH = Path(__file__).resolve().parents[1] / "bench"
-# targets.py imports its neighbours (_host, _serve_harness); appended, so that no module
-# of bench/ shadows another one of the same name.
-sys.path.append(str(BENCH))
-_spec = importlib.util.spec_from_file_location("bench_targets", BENCH / "targets.py")
-targets = importlib.util.module_from_spec(_spec)
-sys.modules["bench_targets"] = targets  # dataclasses resolve annotations through it
-_spec.loader.exec_module(targets)
+from tests.bench_helpers import load_bench
+
+targets = load_bench("targets", "bench_targets")
 
 
 def loop_result(compute=380.0, tick=590.0, late=40.0, pose_ms=2.4, missed=0.0005, steal=3.0):
