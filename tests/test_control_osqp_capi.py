@@ -1,9 +1,11 @@
 """OSQP through its C API (`cafe/control/osqp_capi.py`) against its Python wrapper: the
-same library, so the same QP sequence must give bit-identical iterates."""
+same library, so the same QP sequence must give bit-identical iterates; and the held
+scaling (OSQP's set-up equilibration kept across updates) against OSQP set up afresh."""
 
 import numpy as np
 import pinocchio as pin
 import pytest
+import scipy.sparse as sp
 
 from cafe.control import ArmController, ControlSetupError, osqp_capi
 from cafe.control.solver import QPSolver
@@ -32,6 +34,7 @@ def test_c_api_and_wrapper_give_identical_solves(ctl):
     qp, cc = ctl.qp, ctl.solver.settings
     kw = {k: cc[k] for k in ("time_limit", "eps_abs", "eps_rel", "max_iter", "scaling")}
     kw["time_limit"] = 10.0  # no wall-clock dependence
+    kw["hold_scaling"] = False  # the wrapper cannot hold it: OSQP rescales on both paths
     ours, ref = QPSolver(qp, interface="c_api", **kw), QPSolver(qp, interface="wrapper", **kw)
     assert (ours.interface, ref.interface) == ("c_api", "wrapper")
     rng = np.random.default_rng(3)
@@ -78,3 +81,137 @@ def test_a_settings_layout_that_does_not_match_is_refused(monkeypatch):
         osqp_capi._types.cache_clear()
     assert why is not None and "settings layout differs at 'alpha'" in why
     assert osqp_capi.available.__wrapped__() is None
+
+
+# ---- held scaling (`hold_scaling=True`: OSQP's set-up equilibration kept) -----------------
+
+
+def _random_qp(seed: int, n: int = 8, m: int = 12):
+    rng = np.random.default_rng(seed)
+    G = rng.standard_normal((n, n))
+    P = sp.csc_matrix(np.triu(G @ G.T + n * np.eye(n)))
+    A = sp.csc_matrix(rng.standard_normal((m, n)) * rng.uniform(0.01, 10.0, (m, 1)))
+    q = rng.standard_normal(n) * 5.0
+    lo, hi = -rng.uniform(0.1, 1.0, m), rng.uniform(0.1, 1.0, m)
+    return rng, P, A, q, lo, hi
+
+
+TIGHT = dict(polishing=0, eps_abs=1e-10, eps_rel=1e-10, max_iter=50000, scaling=5)
+
+
+def _fresh_optimum(P, A, q, lo, hi, Px, Ax):
+    """OSQP set up afresh on these values (its own equilibration of them)."""
+    P2 = sp.csc_matrix((Px.copy(), P.indices, P.indptr), shape=P.shape)
+    A2 = sp.csc_matrix((Ax.copy(), A.indices, A.indptr), shape=A.shape)
+    ws = osqp_capi.CApiWorkspace(P2, q, A2, lo, hi, P2.data.copy(), A2.data.copy(), TIGHT)
+    ws.solve()
+    assert ws.status == 1
+    out = ws.x.copy(), ws.y.copy()
+    ws.close()
+    return out
+
+
+def _diagonal(P):
+    """Positions of the diagonal in the CSC values of an upper triangle."""
+    return np.array([P.indptr[j + 1] - 1 for j in range(P.shape[1])])
+
+
+CHANGES = {
+    "P three times larger": lambda rng, Px, Ax: (Px * 3.0, Ax),
+    "A's rows a tenth": lambda rng, Px, Ax: (Px, Ax * 0.1),
+    "every value moved": lambda rng, Px, Ax: (
+        Px * rng.uniform(0.3, 3.0, Px.size),
+        Ax * rng.uniform(0.3, 3.0, Ax.size),
+    ),
+}
+
+
+@pytest.mark.skipif(
+    osqp_capi.held_scaling_available() is not None,
+    reason=f"held scaling: {osqp_capi.held_scaling_available()}",
+)
+@pytest.mark.parametrize("change", list(CHANGES), ids=list(CHANGES))
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_held_scaling_solves_the_new_values(change, seed):
+    """After new P and A values the held workspace finds the optimum of *those* values (as
+    OSQP set up afresh on them does, both to 1e-10; x within 1e-6), and OSQP's equilibration
+    is the set-up's, bit for bit, while a workspace that rescales has changed its own."""
+    rng, P, A, q, lo, hi = _random_qp(seed)
+    Px, Ax = P.data.copy(), A.data.copy()
+    held = osqp_capi.CApiWorkspace(P, q, A, lo, hi, Px, Ax, TIGHT, hold_scaling=True)
+    Pr, Ar = P.data.copy(), A.data.copy()
+    rescaled = osqp_capi.CApiWorkspace(P, q, A, lo, hi, Pr, Ar, TIGHT)
+    assert held.scaling_held and held.scaling_note is None
+    assert not rescaled.scaling_held
+    n, m = A.shape[1], A.shape[0]
+    c0, D0, E0 = osqp_capi._held_scaling(held._lib, held._solver.contents.work, n, m)
+    held.solve()
+    newP, newA = CHANGES[change](rng, Px, Ax)
+    newP[_diagonal(P)] += 2.0 * n  # P stays positive definite
+    Px[:], Ax[:], Pr[:], Ar[:] = newP, newA, newP, newA
+    assert held.update_mat() == 0 and rescaled.update_mat() == 0
+    held.solve()
+    assert held.status == 1
+    x_ref, y_ref = _fresh_optimum(P, A, q, lo, hi, Px, Ax)
+    np.testing.assert_allclose(held.x, x_ref, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(held.y, y_ref, rtol=0, atol=1e-6)
+    # OSQP's settings are as they were (`scaling` is switched off for the update only).
+    assert held._solver.contents.settings.contents.scaling == TIGHT["scaling"]
+    c1, D1, E1 = osqp_capi._held_scaling(held._lib, held._solver.contents.work, n, m)
+    assert c1 == c0 and np.array_equal(D1, D0) and np.array_equal(E1, E0)
+    _, D2, E2 = osqp_capi._held_scaling(rescaled._lib, rescaled._solver.contents.work, n, m)
+    assert not (np.array_equal(D2, D0) and np.array_equal(E2, E0))
+    held.close()
+    rescaled.close()
+
+
+@pytest.mark.skipif(
+    osqp_capi.held_scaling_available() is not None,
+    reason=f"held scaling: {osqp_capi.held_scaling_available()}",
+)
+def test_held_scaling_that_forgot_to_scale_would_be_caught():
+    """The check above can fail: values handed over unscaled (factors of one) make OSQP
+    solve another QP, far from the optimum of the new values."""
+    rng, P, A, q, lo, hi = _random_qp(5)
+    Px, Ax = P.data.copy(), A.data.copy()
+    held = osqp_capi.CApiWorkspace(P, q, A, lo, hi, Px, Ax, TIGHT, hold_scaling=True)
+    held._P_factor[:] = 1.0
+    held._A_factor[:] = 1.0
+    Px *= 2.0
+    held.update_mat()
+    held.solve()
+    x_ref, _ = _fresh_optimum(P, A, q, lo, hi, Px, Ax)
+    assert np.abs(held.x - x_ref).max() > 1e-3
+    held.close()
+
+
+def test_an_unknown_osqp_version_keeps_osqp_rescaling(monkeypatch):
+    """Only the OSQP version whose private workspace layout we read gets the held scaling;
+    any other rescales as OSQP always does and says why, in one line."""
+    monkeypatch.setattr(osqp_capi, "_HELD_SCALING_VERSIONS", ("0.0.0",))
+    osqp_capi.held_scaling_available.cache_clear()
+    try:
+        why = osqp_capi.held_scaling_available()
+        _, P, A, q, lo, hi = _random_qp(0)
+        ws = osqp_capi.CApiWorkspace(
+            P, q, A, lo, hi, P.data.copy(), A.data.copy(), TIGHT, hold_scaling=True
+        )
+        ws.solve()
+        assert ws.status == 1 and not ws.scaling_held
+        ws.close()
+    finally:
+        monkeypatch.undo()
+        osqp_capi.held_scaling_available.cache_clear()
+    assert why is not None and "workspace layout is not known (known: 0.0.0)" in why
+    assert ws.scaling_note == why and "\n" not in why
+
+
+def test_the_controller_holds_the_scaling_as_configured(cfg):
+    """Shipped: held (where this OSQP allows it); `control.osqp_hold_scaling: false`:
+    OSQP rescales on every update, and says it was not asked to."""
+    model = load_arm_model(cfg.robot.arms["left"].base.se3())
+    shipped = ArmController(model, control_cfg(cfg), "left")
+    assert shipped.solver.scaling_held == (osqp_capi.held_scaling_available() is None)
+    off = ArmController(model, control_cfg(cfg, osqp_hold_scaling=False), "left")
+    assert not off.solver.scaling_held
+    assert off.solver.scaling_note == "not asked for: control.osqp_hold_scaling is false"

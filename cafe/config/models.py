@@ -345,11 +345,18 @@ class ControlConfig(Strict):
     max_iter: Annotated[int, Field(ge=10, le=100000)] = 400
     """OSQP iteration limit per solve (reaching it is a fallback)."""
     osqp_scaling: Annotated[int, Field(ge=0, le=100)] = 5
-    """OSQP's Ruiz equilibration passes (its `scaling`), redone on every matrix update, i.e.
-    every tick. 5 instead of OSQP's 10: the same QP sequence (bench/solver.py's closed
-    loop, every setting solving the same data in one process) costs 79/205/321 µs p50/p95/
-    p99 per arm against 114/209/353, with as many unsolved ticks; 3 passes cost more
-    iterations than they save (p99 407 µs). 0 does not converge (docs/control.md)."""
+    """OSQP's Ruiz equilibration passes (its `scaling`), at set-up (the QP built at home)
+    and, with `osqp_hold_scaling: false`, again on every matrix update, i.e. every tick. 5
+    instead of OSQP's 10: the same QP sequence (bench/solver.py's closed loop, every
+    setting solving the same data in one process) costs 79/205/321 µs p50/p95/p99 per arm
+    against 114/209/353, with as many unsolved ticks; 3 passes cost more iterations than
+    they save (p99 407 µs). 0 does not converge (docs/control.md)."""
+    osqp_hold_scaling: bool = True
+    """Keep the equilibration OSQP computed at set-up for every tick (the new values scaled
+    with it) instead of its recomputing it from scratch on each matrix update: that update
+    ~28 → ~17 µs per arm, the same iterations, the closed-loop scenarios as safe
+    (docs/control.md, "Issue 12, tenth pass"). Needs OSQP's C API and the OSQP version whose
+    workspace it reads; elsewhere OSQP rescales as before (`cafe serve` says which)."""
     gripper_open_width: PosFloat = 0.08
     """Finger opening commanded when the gripper is open [m]."""
     velocity_margin: Annotated[float, Field(ge=0, lt=0.5)] = 0.1

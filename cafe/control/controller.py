@@ -205,6 +205,7 @@ class ArmController:
             eps_rel=cc.eps_rel,
             max_iter=cc.max_iter,
             scaling=cc.osqp_scaling,
+            hold_scaling=cc.osqp_hold_scaling,
         )
 
         # Statistics.

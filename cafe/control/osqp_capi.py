@@ -13,17 +13,35 @@ trusted: `CApiWorkspace.available()` checks it once per process by setting up th
 small QP through both interfaces and comparing the defaults, the solution, the iteration
 count and the status; any difference (another OSQP build, packed settings, 64-bit
 indices) and `QPSolver` keeps the Python wrapper.
+
+**Held scaling** (`CApiWorkspace(..., hold_scaling=True)`): OSQP 1.x redoes its Ruiz
+equilibration from scratch on every `osqp_update_data_mat` (unscale, replace, rescale: two
+thirds of the update's time). Held, the equilibration OSQP computed at set-up is kept:
+the new values are multiplied by the set-up's c·D_i·D_j (P) and E_i·D_j (A) and handed over
+with the workspace's `scaling` switched off for that one call, so OSQP takes them as
+already scaled; its termination test still runs on the unscaled residuals (the stored D,
+E, c). Reading D, E, c needs OSQP's private `OSQPWorkspace` layout: `_held_scaling()`
+reads it only for the OSQP version it was written against and checks it (lengths, D·D⁻¹ =
+1, c·c⁻¹ = 1) before any use; `held_scaling_available()` also solves a small QP both ways.
 """
 
 from __future__ import annotations
 
 import ctypes
 import functools
+import math
 
 import numpy as np
 
 _FLOAT = ctypes.c_double
 _FLOAT_P = ctypes.POINTER(_FLOAT)
+
+_HELD_SCALING_VERSIONS = ("1.0.0",)
+"""OSQP library versions whose private workspace layout `_WORK_SCALING_OFFSET` describes."""
+_WORK_SCALING_OFFSET = 29 * 8
+"""Byte offset of `OSQPScaling* scaling` in OSQP 1.0's `OSQPWorkspace`
+(include/private/types.h, non-embedded build): 29 members of 8 bytes (pointers and
+doubles) before it."""
 
 
 def _int_type():
@@ -157,7 +175,7 @@ class CApiWorkspace:
     are read from OSQP's info struct.
     """
 
-    def __init__(self, P, q, A, l, u, Px, Ax, settings: dict) -> None:
+    def __init__(self, P, q, A, l, u, Px, Ax, settings: dict, hold_scaling: bool = False) -> None:
         lib, Settings, _, _, Solver, Csc, c_int_t = _types()
         self._lib = lib
         self._settings = Settings()
@@ -208,14 +226,69 @@ class CApiWorkspace:
         self._vec = lib.osqp_update_data_vec
         self._mat = lib.osqp_update_data_mat
         self._solve = lib.osqp_solve
+        self.scaling_held = False
+        """`update_mat` scales with the set-up's equilibration (see the module docstring)."""
+        self.scaling_note = "not asked for: control.osqp_hold_scaling is false"
+        """Why the scaling is not held, one line (None when it is)."""
+        if hold_scaling:
+            self._hold_scaling(P, A, Px, Ax)
+
+    def _hold_scaling(self, P, A, Px, Ax, check: bool = True) -> None:
+        """Switch `update_mat` to the held scaling if OSQP's workspace can be read here."""
+        passes = int(self._solver.contents.settings.contents.scaling)
+        if passes == 0:
+            self.scaling_note = "nothing to hold: control.osqp_scaling is 0"
+            return
+        why_not = held_scaling_available() if check else None
+        if why_not is not None:
+            self.scaling_note = why_not
+            return
+        found = _held_scaling(self._lib, self._solver.contents.work, A.shape[1], A.shape[0])
+        if isinstance(found, str):
+            self.scaling_note = found
+            return
+        c, D, E = found
+
+        def cols(M):
+            return np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
+
+        # The set-up's scaling, per value: OSQP's scaled P is c D P D, its scaled A is E A D.
+        self._P_factor = c * D[P.indices] * D[cols(P)]
+        self._A_factor = E[A.indices] * D[cols(A)]
+        self._Px_new, self._Ax_new = Px, Ax
+        self._Px_scaled = np.empty_like(self._P_factor)
+        self._Ax_scaled = np.empty_like(self._A_factor)
+        self._Px_scaled_p = self._Px_scaled.ctypes.data
+        self._Ax_scaled_p = self._Ax_scaled.ctypes.data
+        self._osqp_settings = self._solver.contents.settings.contents  # OSQP's own copy
+        self._passes = passes
+        self.scaling_held = True
+        self.scaling_note = None
 
     def update_vec(self) -> None:
         """q, l, u ← the caller's arrays (OSQP scales them)."""
         self._vec(self._ptr, self._q, self._l, self._u)
 
     def update_mat(self) -> int:
-        """P, A values ← the caller's Px, Ax (OSQP rescales and refactorises)."""
+        """P, A values ← the caller's Px, Ax (OSQP rescales, or the held scaling is applied,
+        and refactorises)."""
+        if self.scaling_held:
+            return self._update_mat_held()
         return self._mat(self._ptr, self._Px, None, self._nP, self._Ax, None, self._nA)
+
+    def _update_mat_held(self) -> int:
+        """P, A values ← the caller's Px, Ax scaled with the set-up's equilibration (OSQP
+        refactorises; its D, E, c stay)."""
+        np.multiply(self._Px_new, self._P_factor, out=self._Px_scaled)
+        np.multiply(self._Ax_new, self._A_factor, out=self._Ax_scaled)
+        settings = self._osqp_settings
+        settings.scaling = 0  # for this call only: OSQP then takes the values as scaled
+        try:
+            return self._mat(
+                self._ptr, self._Px_scaled_p, None, self._nP, self._Ax_scaled_p, None, self._nA
+            )
+        finally:
+            settings.scaling = self._passes
 
     def solve(self) -> None:
         self._solve(self._ptr)
@@ -307,3 +380,104 @@ def available() -> str | None:
         return None if same else "OSQP's C API gave another result than its Python wrapper"
     except Exception as exc:  # any surprise: keep the wrapper
         return f"OSQP's C API is not usable here ({type(exc).__name__}: {exc})"
+
+
+def _version(lib) -> str:
+    fn = lib.osqp_version
+    fn.argtypes, fn.restype = [], ctypes.c_char_p
+    return fn().decode()
+
+
+def _held_scaling(
+    lib, work: int | None, n: int, m: int
+) -> tuple[float, np.ndarray, np.ndarray] | str:
+    """(c, D, E) of the equilibration in OSQP's workspace (copies: held, it never changes),
+    or why it cannot be read here (one line). Each pointer is followed only after what it
+    came with looked right, so a layout we do not know is refused, not dereferenced."""
+    version = _version(lib)
+    if version not in _HELD_SCALING_VERSIONS:
+        known = ", ".join(_HELD_SCALING_VERSIONS)
+        return f"OSQP {version}'s workspace layout is not known (known: {known})"
+    if not work:
+        return "OSQP's workspace is missing"
+    *_, c_int_t = _types()
+
+    class Vector(ctypes.Structure):  # OSQPVectorf (algebra/builtin/algebra_impl.h)
+        _fields_ = [("values", _FLOAT_P), ("length", c_int_t)]
+
+    class Scaling(ctypes.Structure):  # OSQPScaling (include/private/types.h)
+        _fields_ = [
+            ("c", _FLOAT),
+            ("D", ctypes.POINTER(Vector)),
+            ("E", ctypes.POINTER(Vector)),
+            ("cinv", _FLOAT),
+            ("Dinv", ctypes.POINTER(Vector)),
+            ("Einv", ctypes.POINTER(Vector)),
+        ]
+
+    layout = f"OSQP {version}'s workspace does not look as expected"
+    address = ctypes.c_void_p.from_address(work + _WORK_SCALING_OFFSET).value
+    if not address:
+        return layout
+    s = Scaling.from_address(address)
+    if not (
+        math.isfinite(s.c) and math.isfinite(s.cinv) and s.c > 0 and abs(s.c * s.cinv - 1) < 1e-12
+    ):
+        return layout
+    vectors = (s.D, s.E, s.Dinv, s.Einv)
+    if not all(vectors) or len({ctypes.cast(v, ctypes.c_void_p).value for v in vectors}) != 4:
+        return layout
+    if tuple(v.contents.length for v in vectors) != (n, m, n, m):
+        return layout
+    D, E, Dinv, Einv = (
+        np.ctypeslib.as_array(v.contents.values, shape=(v.contents.length,)).copy() for v in vectors
+    )
+    for X, Xinv in ((D, Dinv), (E, Einv)):
+        if not (np.all(X > 0) and np.allclose(X * Xinv, 1.0, rtol=0.0, atol=1e-12)):
+            return layout
+    return float(s.c), D, E
+
+
+@functools.cache
+def held_scaling_available() -> str | None:
+    """None if `hold_scaling` works here, else why not (one line). Checked once per
+    process: after new P and A values, a workspace with the held scaling must find the
+    same optimum as OSQP set up afresh on those values (both solved to 1e-10)."""
+    try:
+        import scipy.sparse as sp
+
+        if available() is not None:
+            return available()
+        rng = np.random.default_rng(1)
+        n, m = 6, 9
+        G = rng.standard_normal((n, n))
+        P = sp.csc_matrix(np.triu(G @ G.T + n * np.eye(n)))
+        A = sp.csc_matrix(rng.standard_normal((m, n)))
+        q, lo, hi = rng.standard_normal(n), -np.ones(m), np.ones(m)
+        st = dict(polishing=0, eps_abs=1e-10, eps_rel=1e-10, max_iter=20000, scaling=10)
+        Px, Ax = P.data.copy(), A.data.copy()
+        held = CApiWorkspace(P, q, A, lo, hi, Px, Ax, st)
+        held._hold_scaling(P, A, Px, Ax, check=False)
+        if not held.scaling_held:
+            return held.scaling_note
+        held.solve()
+        # New values, a few times larger or smaller than those the scaling was made for.
+        Px *= rng.uniform(0.3, 3.0, Px.size)
+        Px[np.cumsum(np.arange(1, n + 1)) - 1] += 2.0 * n  # the diagonal: P stays definite
+        Ax *= rng.uniform(0.3, 3.0, Ax.size)
+        held.update_mat()
+        held.solve()
+        P2 = sp.csc_matrix((Px.copy(), P.indices, P.indptr), shape=P.shape)
+        A2 = sp.csc_matrix((Ax.copy(), A.indices, A.indptr), shape=A.shape)
+        fresh = CApiWorkspace(P2, q, A2, lo, hi, P2.data.copy(), A2.data.copy(), st)
+        fresh.solve()
+        same = (
+            held.status == fresh.status == 1
+            and np.allclose(held.x, fresh.x, rtol=0.0, atol=1e-7)
+            and np.allclose(held.y, fresh.y, rtol=0.0, atol=1e-7)
+        )
+        held.close()
+        fresh.close()
+        return None if same else "OSQP with the held scaling found another optimum"
+    except Exception as exc:  # any surprise: OSQP rescales as it always does
+        return f"OSQP's scaling cannot be held here ({type(exc).__name__}: {exc})"

@@ -114,7 +114,10 @@ class QPSolver:
     `solve()` pushes the builder's current value arrays (`Px`, `Ax`, `q`, `l`, `u`) into
     OSQP (pattern unchanged), solves from the previous solution (warm start) and returns
     OSQP's integer status; the primal solution is copied into `x`. `interface`: see
-    `INTERFACES`; `self.interface` says which one runs.
+    `INTERFACES`; `self.interface` says which one runs. `hold_scaling`: keep the Ruiz
+    equilibration OSQP computed at set-up instead of its redoing it on every push (C API
+    only, `osqp_capi` "Held scaling"; `control.osqp_hold_scaling`); `scaling_held` says
+    whether it is, `scaling_note` why not.
     """
 
     def __init__(
@@ -131,6 +134,7 @@ class QPSolver:
         alpha: float = ALPHA,
         check_dualgap: bool = CHECK_DUALGAP,
         interface: str = "auto",
+        hold_scaling: bool = True,
     ) -> None:
         if interface not in INTERFACES:
             raise ControlSetupError(f"interface must be one of {INTERFACES}, got {interface!r}")
@@ -146,7 +150,7 @@ class QPSolver:
             rho=float(rho),
             adaptive_rho=1,  # iteration-based: deterministic, unlike the time-based mode
             adaptive_rho_interval=int(adaptive_rho_interval),
-            scaling=int(scaling),  # Ruiz passes, redone on every update (`control.osqp_scaling`)
+            scaling=int(scaling),  # Ruiz passes (`control.osqp_scaling`)
             alpha=float(alpha),
             check_dualgap=int(bool(check_dualgap)),
         )
@@ -157,12 +161,20 @@ class QPSolver:
             if why_not is None:
                 self._core = osqp_capi.CApiWorkspace(
                     qp.P_csc(), qp.cost_linear, qp.A_csc(), qp.l, qp.u, qp.Px, qp.Ax,
-                    self.settings,
+                    self.settings, hold_scaling=hold_scaling,
                 )  # fmt: skip
                 self.interface = "c_api"
+                self.scaling_held = self._core.scaling_held
+                self.scaling_note = self._core.scaling_note
             else:
                 self._core = _WrapperCore(qp, dict(verbose=False, **self.settings))
                 self.interface = "wrapper"
+                self.scaling_held = False
+                self.scaling_note = (
+                    "needs OSQP's C API"
+                    if hold_scaling
+                    else "not asked for: control.osqp_hold_scaling is false"
+                )
         except Exception as exc:  # pragma: no cover - depends on OSQP internals
             raise ControlSetupError(f"OSQP set-up failed: {exc}") from exc
         self.x = np.zeros(qp.n)
@@ -185,7 +197,7 @@ class QPSolver:
     # does not (run); bench/osqp_sweep.py records the QPs at push() and the results at
     # collect().
     def push(self) -> None:
-        """Hand the builder's current values to OSQP (Ruiz scaling + KKT refactorisation)."""
+        """Hand the builder's current values to OSQP (scaling + KKT refactorisation)."""
         self._core.update_vec()
         self._core.update_mat()
 
