@@ -18,6 +18,7 @@ import pytest
 import yaml
 
 from cafe.config import config_from_dict
+from cafe.control import osqp_capi
 from cafe.io.controller import ControllerRaw
 from cafe.retarget.mapping import natural_target
 from tests.service_helpers import loopback_config, running_service
@@ -323,6 +324,11 @@ def test_sigint_exits_zero(svc_cfg, tmp_path):
             if line.startswith("[cafe]"):
                 break
         assert any(line.startswith("[cafe]") for line in lines), "".join(lines) + proc.stderr.read()
+        # The banner says how OSQP runs (control.osqp_hold_scaling, on by default).
+        solver = [line for line in lines if line.strip().startswith("QP solver")]
+        held = osqp_capi.held_scaling_available() is None
+        expected = "Ruiz scaling held from set-up" if held else "Ruiz scaling redone every tick"
+        assert len(solver) == 1 and expected in solver[0], "".join(lines)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=20)
     finally:

@@ -89,6 +89,19 @@ class BimanualController:
             )
         return out
 
+    def solver_line(self) -> str:
+        """How OSQP runs, one line (for `cafe serve`): its interface and whether the
+        scaling is held from set-up (control.osqp_hold_scaling) or redone every tick."""
+        solvers = [c.solver for c in self.arms.values()]
+        s = solvers[0]
+        how = "C API" if s.interface == "c_api" else "Python wrapper"
+        if all(x.scaling_held for x in solvers):
+            scaling = "Ruiz scaling held from set-up"
+        else:
+            notes = sorted({x.scaling_note for x in solvers if not x.scaling_held})
+            scaling = f"Ruiz scaling redone every tick ({'; '.join(notes)})"
+        return f"OSQP through its {how}, {scaling}"
+
     def held_back(self, side: str) -> bool:
         """Whether `side`'s collision rows bind this tick (it is held back)."""
         return self.arms[side].held_back

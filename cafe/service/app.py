@@ -100,6 +100,7 @@ async def _serve(
         describe = getattr(service.hal, "describe", None)
         where = "inside each tick" if describe is None else describe()
         print(f"  physics         MuJoCo steps {where}  [robot.sim]", flush=True)
+    print(f"  QP solver       {service.core.control.solver_line()}  [control]", flush=True)
     if view_proc is not None:
         print(f"  operator view   {view_proc.url}  (perception process, pid {view_proc.pid})")
     try:
