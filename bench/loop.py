@@ -270,6 +270,7 @@ async def run_service(cfg, duration: float, warmup: float, load: Load | None = N
         "realtime": {"line": rt.line(), **rt.as_dict()},
         "tick_wait": tick_wait,
         "physics": service.hal.describe() if hasattr(service.hal, "describe") else "in the tick",
+        "qp_solver": service.core.control.solver_line(),
         "physics_waits": physics_waits,
         "physics_stolen": physics_stolen,
         "physics_inline": physics_inline,
@@ -313,6 +314,8 @@ def print_table(r: dict) -> None:
         print(f"  realtime: {r['realtime']['line']}")
     if "tick_wait" in r:
         print(f"  tick wait: {r['tick_wait']}")
+    if "qp_solver" in r:
+        print(f"  QP solver: {r['qp_solver']}")
     if "physics" in r:
         print(
             f"  physics: {r['physics']} ({r['physics_waits']} ticks waited for it, "
@@ -359,6 +362,11 @@ def main(argv=None) -> int:
     parser.add_argument("--duration", type=float, default=60.0, help="measured time [s]")
     parser.add_argument("--warmup", type=float, default=3.0, help="ignored start [s]")
     parser.add_argument("--config", default=None)
+    parser.add_argument(
+        "--rescale",
+        action="store_true",
+        help="control.osqp_hold_scaling: false (OSQP redoes its equilibration every tick)",
+    )
     parser.add_argument("--json", default=None, help="write the results here")
     parser.add_argument(
         "--load",
@@ -395,6 +403,8 @@ def main(argv=None) -> int:
         data["service"]["realtime"] = True
     if args.rate_hz is not None:
         data["control"]["rate_hz"] = args.rate_hz
+    if args.rescale:
+        data["control"]["osqp_hold_scaling"] = False
     if args.physics is not None:
         data["robot"]["sim"]["background"] = (
             "auto" if args.physics == "auto" else args.physics != "tick"

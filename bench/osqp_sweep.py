@@ -28,6 +28,12 @@ update+solve thread time exceeded the shipped 0.8 ms limit.
 
     python bench/osqp_sweep.py --json bench/results/osqp_sweep.json
     python bench/osqp_sweep.py --only base,alpha=1.8 --repeat 5
+    python bench/osqp_sweep.py --only shipped+capi=1,shipped+capi=1+held=1 --repeat 5
+
+Two variant keys choose how the replay drives OSQP rather than a setting: `capi=1` through
+OSQP's C API as the controller does (`cafe.control.osqp_capi`; otherwise the pybind
+`_solver`), `held=1` with the set-up's equilibration held (`control.osqp_hold_scaling`,
+through the C API). The shipped controller is `shipped+capi=1+held=1`.
 
 A replay is open loop: it compares iteration counts and cost fairly, but says nothing about
 safety or tracking — a winner must pass the closed-loop tests (tests/test_control_limits.py)
@@ -127,18 +133,28 @@ _KEYS = {
     "adaptive_rho": ("adaptive_rho", int),
     "scaling": ("scaling", int),
     "fraction": ("adaptive_rho_fraction", float),
+    # Not OSQP settings: how the replay drives OSQP (see `replay`).
+    "capi": ("c_api", int),
+    "held": ("hold_scaling", int),
 }
+_DRIVE = ("c_api", "hold_scaling")
+"""Variant keys that choose the replay's path, not OSQP settings: through OSQP's C API
+(`cafe.control.osqp_capi`, as the controller runs it) and with the set-up's equilibration
+held (`control.osqp_hold_scaling`; implies the C API)."""
 
 
 def parse_variant(name: str) -> dict:
     """'alpha=1.8+interval=10' → {'alpha': 1.8, 'adaptive_rho_interval': 10}; 'base' → {};
-    'shipped' → `shipped()`."""
+    'shipped' → `shipped()`, also within a combination ('shipped+capi=1+held=1')."""
     out: dict = {}
     if name == "base":
         return out
     if name == "shipped":
         return shipped()
     for part in name.split("+"):
+        if part == "shipped":
+            out |= shipped()
+            continue
         k, _, val = part.partition("=")
         key, typ = _KEYS[k]
         out[key] = typ(val)
@@ -338,6 +354,12 @@ def replay(st: dict, settings: dict, out_cpu: np.ndarray, out_wall: np.ndarray):
     Px0, Ax0, q0, l0, u0 = st["setup"]
     P = sp.csc_matrix((Px0, st["P_indices"], st["P_indptr"]), shape=(n, n))
     A = sp.csc_matrix((Ax0, st["A_indices"], st["A_indptr"]), shape=(m, n))
+    drive = {k: settings[k] for k in _DRIVE if k in settings}
+    if drive.get("c_api") or drive.get("hold_scaling"):
+        osqp_settings = {k: v for k, v in settings.items() if k not in _DRIVE}
+        return _replay_c_api(
+            st, P, A, osqp_settings, bool(drive.get("hold_scaling")), out_cpu, out_wall
+        )
     s = osqp.OSQP()
     s.setup(P=P, q=q0, A=A, l=l0, u=u0, **settings)
     zx, zy = np.zeros(n), np.zeros(m)
@@ -360,6 +382,42 @@ def replay(st: dict, settings: dict, out_cpu: np.ndarray, out_wall: np.ndarray):
         it[k] = info.iter
         if status[k] not in (SOLVED, TIME_LIMIT):
             s.warm_start(x=zx, y=zy)
+    return it, status
+
+
+def _replay_c_api(st, P, A, settings, hold, out_cpu, out_wall):
+    """`replay` through OSQP's C API, as `QPSolver` drives it (`osqp_capi.CApiWorkspace`,
+    with `hold` its held scaling): the recorded values are copied into the arrays the
+    workspace reads before each tick's timing starts."""
+    from cafe.control import osqp_capi
+
+    if osqp_capi.available() is not None:
+        raise SystemExit(f"OSQP's C API is not usable here: {osqp_capi.available()}")
+    Px0, Ax0, q0, l0, u0 = st["setup"]
+    q, lo, hi, Px, Ax = (np.array(a, dtype=np.float64) for a in (q0, l0, u0, Px0, Ax0))
+    ws = osqp_capi.CApiWorkspace(P, q, A, lo, hi, Px, Ax, settings, hold_scaling=hold)
+    if hold and not ws.scaling_held:
+        raise SystemExit(f"the held scaling is not available here: {ws.scaling_note}")
+    zx, zy = np.zeros(st["n"]), np.zeros(st["m"])
+    ws.warm_start(zx, zy)  # ArmController.reset()
+    T = st["Px"].shape[0]
+    it = np.zeros(T, dtype=int)
+    status = np.zeros(T, dtype=int)
+    Pxs, Axs, qs, ls, us = st["Px"], st["Ax"], st["q"], st["l"], st["u"]
+    tt, pc = time.thread_time_ns, time.perf_counter_ns
+    for k in range(T):
+        Px[:], Ax[:], q[:], lo[:], hi[:] = Pxs[k], Axs[k], qs[k], ls[k], us[k]
+        c0, w0 = tt(), pc()
+        ws.update_vec()
+        ws.update_mat()
+        ws.solve()
+        w1, c1 = pc(), tt()
+        out_cpu[k], out_wall[k] = c1 - c0, w1 - w0
+        status[k] = ws.status
+        it[k] = ws.iterations
+        if status[k] not in (SOLVED, TIME_LIMIT):
+            ws.warm_start(zx, zy)
+    ws.close()
     return it, status
 
 

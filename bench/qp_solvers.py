@@ -4,7 +4,8 @@ Replays the closed-loop QP sequences that `bench/osqp_sweep.py` records (per arm
 `Px`, `Ax`, `q`, `l`, `u` of the fixed sparsity pattern; the same `--record-file`) through
 
 - `osqp`: the shipped settings, driven as `QPSolver` drives it (C API, warm start, values
-  pushed every tick: equilibration + refactorisation + iterations);
+  pushed every tick, scaled with the set-up's held equilibration: refactorisation +
+  iterations; the eighth pass's numbers were taken while OSQP still rescaled every tick);
 - `daqp`: a dual active-set solver (exact within 1e-6), warm-started with the previous
   tick's active set (`sense` = 1 where its multiplier was non-zero), on the dense data;
 - `proxqp`: proxsuite's dense proximal solver (eps_abs 1e-6), warm-started with the
@@ -60,6 +61,7 @@ def replay(st: dict, solvers: list[str]) -> dict:
     ws = osqp_capi.CApiWorkspace(
         sp.csc_matrix((Px.copy(), Pi, Pp), shape=(n, n)), q,
         sp.csc_matrix((Ax.copy(), Ai, Ap), shape=(m, n)), l, u, Px, Ax, OSQP_SETTINGS,
+        hold_scaling=True,  # as the controller holds it (control.osqp_hold_scaling)
     )  # fmt: skip
     P_col = np.repeat(np.arange(n), np.diff(Pp))
     A_col = np.repeat(np.arange(n), np.diff(Ap))

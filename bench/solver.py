@@ -122,6 +122,7 @@ def run(cfg, ticks: int, warmup: int) -> dict:
             # OSQP's share of the same ticks (both arms' update + solve, per tick): the
             # floor the rest of the controller sits on.
             "solve_us": percentiles(sum(solve_ns.values()) / 1e3),
+            "qp_solver": bi.solver_line(),
         }
     }
     for s, c in ctl.items():
@@ -245,6 +246,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--horizon-dt", type=float, default=None, help="override control.horizon_dt")
     ap.add_argument("--time-limit", type=float, default=None, help="override control.time_limit")
     ap.add_argument("--rate-hz", type=float, default=None, help="override control.rate_hz")
+    ap.add_argument(
+        "--rescale",
+        action="store_true",
+        help="control.osqp_hold_scaling: false (OSQP redoes its equilibration every tick)",
+    )
     ap.add_argument("--no-gil", action="store_true", help="skip the GIL check")
     ap.add_argument("--json", type=Path, default=None, help="write the results here")
     args = ap.parse_args(argv)
@@ -257,6 +263,7 @@ def main(argv: list[str] | None = None) -> int:
             ("horizon_dt", args.horizon_dt),
             ("time_limit", args.time_limit),
             ("rate_hz", args.rate_hz),
+            ("osqp_hold_scaling", False if args.rescale else None),
         )
         if v is not None
     }
@@ -275,7 +282,8 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"cafe controller benchmark: {args.ticks} ticks after {args.warmup} warm-up, "
         f"{cc.rate_hz:.0f} Hz, horizon {cc.horizon} x {cc.horizon_dt * 1e3:.0f} ms, time limit "
-        f"{cc.time_limit * 1e3:.2f} ms, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}"
+        f"{cc.time_limit * 1e3:.2f} ms, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}\n"
+        f"{both['qp_solver']}"
     )
     hdr = f"{'arm':6s} {'what':22s} {'p50':>8s} {'p95':>8s} {'p99':>8s} {'max':>9s}"
     print(hdr)
@@ -336,6 +344,7 @@ def main(argv: list[str] | None = None) -> int:
                 "eps_abs": cc.eps_abs,
                 "eps_rel": cc.eps_rel,
                 "max_iter": cc.max_iter,
+                "osqp_hold_scaling": cc.osqp_hold_scaling,
             },
             "ticks": args.ticks,
             "warmup": args.warmup,
