@@ -215,3 +215,9 @@ def test_the_controller_holds_the_scaling_as_configured(cfg):
     off = ArmController(model, control_cfg(cfg, osqp_hold_scaling=False), "left")
     assert not off.solver.scaling_held
     assert off.solver.scaling_note == "not asked for: control.osqp_hold_scaling is false"
+
+
+def test_the_wrapper_cannot_hold_the_scaling(ctl):
+    s = QPSolver(ctl.qp, time_limit=0.01, interface="wrapper")
+    assert not s.scaling_held
+    assert s.scaling_note == "needs OSQP's C API: asked for the wrapper"

@@ -353,10 +353,11 @@ class ControlConfig(Strict):
     they save (p99 407 µs). 0 does not converge (docs/control.md)."""
     osqp_hold_scaling: bool = True
     """Keep the equilibration OSQP computed at set-up for every tick (the new values scaled
-    with it) instead of its recomputing it from scratch on each matrix update: that update
-    ~28 → ~17 µs per arm, the same iterations, the closed-loop scenarios as safe
-    (docs/control.md, "Issue 12, tenth pass"). Needs OSQP's C API and the OSQP version whose
-    workspace it reads; elsewhere OSQP rescales as before (`cafe serve` says which)."""
+    with it) instead of its recomputing it from scratch on each matrix update: update +
+    solve per arm p50 45 → 31 µs in bench/osqp_sweep.py's replay, the same iterations, the
+    closed-loop scenarios as safe (docs/control.md, "Issue 12, tenth pass"). Needs OSQP's C
+    API and the OSQP version whose workspace it reads; elsewhere OSQP rescales as before
+    (`cafe serve` says which)."""
     gripper_open_width: PosFloat = 0.08
     """Finger opening commanded when the gripper is open [m]."""
     velocity_margin: Annotated[float, Field(ge=0, lt=0.5)] = 0.1

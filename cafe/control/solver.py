@@ -171,7 +171,7 @@ class QPSolver:
                 self.interface = "wrapper"
                 self.scaling_held = False
                 self.scaling_note = (
-                    "needs OSQP's C API"
+                    f"needs OSQP's C API: {why_not}"
                     if hold_scaling
                     else "not asked for: control.osqp_hold_scaling is false"
                 )
