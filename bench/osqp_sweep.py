@@ -357,68 +357,101 @@ def replay(st: dict, settings: dict, out_cpu: np.ndarray, out_wall: np.ndarray):
     drive = {k: settings[k] for k in _DRIVE if k in settings}
     if drive.get("c_api") or drive.get("hold_scaling"):
         osqp_settings = {k: v for k, v in settings.items() if k not in _DRIVE}
-        return _replay_c_api(
-            st, P, A, osqp_settings, bool(drive.get("hold_scaling")), out_cpu, out_wall
-        )
-    s = osqp.OSQP()
-    s.setup(P=P, q=q0, A=A, l=l0, u=u0, **settings)
-    zx, zy = np.zeros(n), np.zeros(m)
-    s.warm_start(x=zx, y=zy)  # ArmController.reset()
-    core = s._solver
+        driver = _CApiDriver(st, P, A, osqp_settings, bool(drive.get("hold_scaling")))
+    else:
+        driver = _WrapperDriver(st, P, A, settings)
+    return _timed(st, driver, out_cpu, out_wall)
+
+
+def _timed(st: dict, driver, out_cpu: np.ndarray, out_wall: np.ndarray):
+    """The replay loop both drivers share: warm start cleared first (ArmController.reset())
+    and after a status other than solved / time limit, as the controller does."""
+    driver.restart()
     T = st["Px"].shape[0]
     it = np.zeros(T, dtype=int)
     status = np.zeros(T, dtype=int)
-    Pxs, Axs, qs, ls, us = st["Px"], st["Ax"], st["q"], st["l"], st["u"]
     tt, pc = time.thread_time_ns, time.perf_counter_ns
     for k in range(T):
+        driver.load(k)
         c0, w0 = tt(), pc()
-        core.update_data_vec(q=qs[k], l=ls[k], u=us[k])
-        core.update_data_mat(P_x=Pxs[k], P_i=None, A_x=Axs[k], A_i=None)
-        core.solve()
+        driver.step(k)
         w1, c1 = pc(), tt()
-        info = core.info
         out_cpu[k], out_wall[k] = c1 - c0, w1 - w0
-        status[k] = info.status_val
-        it[k] = info.iter
+        status[k], it[k] = driver.result()
         if status[k] not in (SOLVED, TIME_LIMIT):
-            s.warm_start(x=zx, y=zy)
+            driver.restart()
+    driver.close()
     return it, status
 
 
-def _replay_c_api(st, P, A, settings, hold, out_cpu, out_wall):
-    """`replay` through OSQP's C API, as `QPSolver` drives it (`osqp_capi.CApiWorkspace`,
-    with `hold` its held scaling): the recorded values are copied into the arrays the
-    workspace reads before each tick's timing starts."""
-    from cafe.control import osqp_capi
+class _WrapperDriver:
+    """OSQP's pybind `_solver`, handed each tick's recorded values directly."""
 
-    if osqp_capi.available() is not None:
-        raise SystemExit(f"OSQP's C API is not usable here: {osqp_capi.available()}")
-    Px0, Ax0, q0, l0, u0 = st["setup"]
-    q, lo, hi, Px, Ax = (np.array(a, dtype=np.float64) for a in (q0, l0, u0, Px0, Ax0))
-    ws = osqp_capi.CApiWorkspace(P, q, A, lo, hi, Px, Ax, settings, hold_scaling=hold)
-    if hold and not ws.scaling_held:
-        raise SystemExit(f"the held scaling is not available here: {ws.scaling_note}")
-    zx, zy = np.zeros(st["n"]), np.zeros(st["m"])
-    ws.warm_start(zx, zy)  # ArmController.reset()
-    T = st["Px"].shape[0]
-    it = np.zeros(T, dtype=int)
-    status = np.zeros(T, dtype=int)
-    Pxs, Axs, qs, ls, us = st["Px"], st["Ax"], st["q"], st["l"], st["u"]
-    tt, pc = time.thread_time_ns, time.perf_counter_ns
-    for k in range(T):
-        Px[:], Ax[:], q[:], lo[:], hi[:] = Pxs[k], Axs[k], qs[k], ls[k], us[k]
-        c0, w0 = tt(), pc()
+    def __init__(self, st, P, A, settings):
+        _, _, q0, l0, u0 = st["setup"]
+        self.s = osqp.OSQP()
+        self.s.setup(P=P, q=q0, A=A, l=l0, u=u0, **settings)
+        self.core = self.s._solver
+        self.zx, self.zy = np.zeros(st["n"]), np.zeros(st["m"])
+        self.Pxs, self.Axs, self.qs, self.ls, self.us = (st[f] for f in ("Px", "Ax", "q", "l", "u"))
+
+    def restart(self):
+        self.s.warm_start(x=self.zx, y=self.zy)
+
+    def load(self, k):
+        pass
+
+    def step(self, k):
+        core = self.core
+        core.update_data_vec(q=self.qs[k], l=self.ls[k], u=self.us[k])
+        core.update_data_mat(P_x=self.Pxs[k], P_i=None, A_x=self.Axs[k], A_i=None)
+        core.solve()
+
+    def result(self):
+        info = self.core.info
+        return info.status_val, info.iter
+
+    def close(self):
+        pass
+
+
+class _CApiDriver:
+    """OSQP's C API as `QPSolver` drives it (`osqp_capi.CApiWorkspace`, with `hold` its
+    held scaling): the recorded values are copied into the arrays the workspace reads
+    before each tick's timing starts (`load`)."""
+
+    def __init__(self, st, P, A, settings, hold):
+        from cafe.control import osqp_capi
+
+        if osqp_capi.available() is not None:
+            raise SystemExit(f"OSQP's C API is not usable here: {osqp_capi.available()}")
+        Px0, Ax0, q0, l0, u0 = st["setup"]
+        self.arrays = tuple(np.array(a, dtype=np.float64) for a in (Px0, Ax0, q0, l0, u0))
+        Px, Ax, q, lo, hi = self.arrays
+        self.ws = osqp_capi.CApiWorkspace(P, q, A, lo, hi, Px, Ax, settings, hold_scaling=hold)
+        if hold and not self.ws.scaling_held:
+            raise SystemExit(f"the held scaling is not available here: {self.ws.scaling_note}")
+        self.zx, self.zy = np.zeros(st["n"]), np.zeros(st["m"])
+        self.recorded = tuple(st[f] for f in ("Px", "Ax", "q", "l", "u"))
+
+    def restart(self):
+        self.ws.warm_start(self.zx, self.zy)
+
+    def load(self, k):
+        for dst, src in zip(self.arrays, self.recorded, strict=True):
+            dst[:] = src[k]
+
+    def step(self, k):
+        ws = self.ws
         ws.update_vec()
         ws.update_mat()
         ws.solve()
-        w1, c1 = pc(), tt()
-        out_cpu[k], out_wall[k] = c1 - c0, w1 - w0
-        status[k] = ws.status
-        it[k] = ws.iterations
-        if status[k] not in (SOLVED, TIME_LIMIT):
-            ws.warm_start(zx, zy)
-    ws.close()
-    return it, status
+
+    def result(self):
+        return self.ws.status, self.ws.iterations
+
+    def close(self):
+        self.ws.close()
 
 
 def sweep(streams: dict[str, dict], variants: dict[str, dict], repeat: int, seed: int) -> dict:

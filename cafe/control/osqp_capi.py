@@ -335,6 +335,19 @@ class CApiWorkspace:
             pass
 
 
+def _small_qp(seed) -> tuple:
+    """(P upper triangle, A, q, l, u) of a small strictly convex QP with box rows (6
+    variables, 9 rows), from a seed or a numpy Generator: the start-up checks' test case."""
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(seed)
+    n, m = 6, 9
+    G = rng.standard_normal((n, n))
+    P = sp.csc_matrix(np.triu(G @ G.T + n * np.eye(n)))
+    A = sp.csc_matrix(rng.standard_normal((m, n)))
+    return P, A, rng.standard_normal(n), -np.ones(m), np.ones(m)
+
+
 @functools.cache
 def available() -> str | None:
     """None if the C API path can be used here, else why not (one line). Checked once per
@@ -342,7 +355,6 @@ def available() -> str | None:
     then one small QP solved through both interfaces, compared exactly."""
     try:
         import osqp
-        import scipy.sparse as sp
         from osqp import ext_builtin
 
         lib, Settings, *_ = _types()
@@ -357,12 +369,7 @@ def available() -> str | None:
                     return f"OSQP's settings layout differs at '{name}'"
         if ours.allocate_solution != 1:
             return "OSQP's settings layout differs at 'allocate_solution'"
-        rng = np.random.default_rng(0)
-        n, m = 6, 9
-        G = rng.standard_normal((n, n))
-        P = sp.csc_matrix(np.triu(G @ G.T + n * np.eye(n)))
-        A = sp.csc_matrix(rng.standard_normal((m, n)))
-        q, lo, hi = rng.standard_normal(n), -np.ones(m), np.ones(m)
+        P, A, q, lo, hi = _small_qp(0)
         st = dict(warm_starting=1, polishing=0, eps_abs=1e-5, eps_rel=1e-5, max_iter=500)
         ref = osqp.OSQP()
         ref.setup(P=P, q=q, A=A, l=lo, u=hi, verbose=False, **st)
@@ -449,11 +456,8 @@ def held_scaling_available() -> str | None:
         if available() is not None:
             return available()
         rng = np.random.default_rng(1)
-        n, m = 6, 9
-        G = rng.standard_normal((n, n))
-        P = sp.csc_matrix(np.triu(G @ G.T + n * np.eye(n)))
-        A = sp.csc_matrix(rng.standard_normal((m, n)))
-        q, lo, hi = rng.standard_normal(n), -np.ones(m), np.ones(m)
+        P, A, q, lo, hi = _small_qp(rng)
+        n = A.shape[1]
         st = dict(polishing=0, eps_abs=1e-10, eps_rel=1e-10, max_iter=20000, scaling=10)
         Px, Ax = P.data.copy(), A.data.copy()
         held = CApiWorkspace(P, q, A, lo, hi, Px, Ax, st)
@@ -463,7 +467,7 @@ def held_scaling_available() -> str | None:
         held.solve()
         # New values, a few times larger or smaller than those the scaling was made for.
         Px *= rng.uniform(0.3, 3.0, Px.size)
-        Px[np.cumsum(np.arange(1, n + 1)) - 1] += 2.0 * n  # the diagonal: P stays definite
+        Px[P.indptr[1:] - 1] += 2.0 * n  # each column's last entry, the diagonal: P stays definite
         Ax *= rng.uniform(0.3, 3.0, Ax.size)
         held.update_mat()
         held.solve()
