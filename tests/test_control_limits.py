@@ -188,3 +188,41 @@ def test_compiled_guard_matches_numpy(cfg, models, seed):
         np.testing.assert_allclose(out[0][0], out[1][0], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-12, atol=1e-12)
     assert flags == {True, False}
+
+
+@pytest.mark.parametrize(("name", "seconds"), [("lissajous_mirrored", 3.0), ("table_push", 1.0)])
+def test_one_call_finish_of_a_solved_tick_matches_the_three_kernels(
+    robot, models, cfg, monkeypatch, name, seconds
+):
+    """A solved tick's torque, binding rows and guard run in one compiled call
+    (`qp_kernel.solved_tick`); closed loop it gives bit for bit what the three separate
+    kernels and `CommandGuard.apply` give (a scenario where the arms are held back from
+    each other, one that hits the table)."""
+    from cafe.control import qp_kernel
+    from cafe.control.controller import ArmController
+
+    if not qp_kernel.AVAILABLE:
+        pytest.skip("numba is off")
+    c = control_cfg(cfg, feedforward=True)
+    scenario = replace(SCENARIOS[name], seconds=seconds)
+    fused = run_scenario(robot, models, c, scenario)
+
+    def three_calls(self, x, q, qd, tau):
+        if not self._solved_torque(x, qd, tau):
+            return False
+        self._binding_rows()
+        self.guard.apply(self.terms, q, qd, tau, self.tau_cmd_prev)
+        return True
+
+    monkeypatch.setattr(ArmController, "_finish_solved", three_calls)
+    ref = run_scenario(robot, models, c, scenario)
+    for field in ("pos_err", "ang_err", "table_force"):
+        np.testing.assert_array_equal(getattr(fused, field), getattr(ref, field), err_msg=field)
+    assert fused.held_back_ticks == ref.held_back_ticks
+    assert fused.statuses == ref.statuses
+    assert fused.margins == ref.margins
+    assert fused.min_arm_distance == ref.min_arm_distance
+    if name == "lissajous_mirrored":
+        assert min(fused.held_back_ticks.values()) > 0
+    else:
+        assert fused.table_force.max() > 0.0

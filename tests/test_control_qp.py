@@ -413,6 +413,48 @@ def test_compiled_impedance_matches_numpy(ctl, seed):
     assert imp.scale.min() < 1.0  # the far target was clipped
 
 
+def _rotations_for_log3(rng):
+    """(name, R_a, R_b) cases: random pairs, angles near 0 and near π, exactly π about
+    coordinate and random axes, identical rotations."""
+    from scipy.spatial.transform import Rotation
+
+    cases = []
+    Rb = Rotation.random(400, random_state=rng).as_matrix()
+    Ra = Rotation.random(400, random_state=rng).as_matrix()
+    cases += [("random", a, b) for a, b in zip(Ra, Rb, strict=True)]
+    for angle in (0.0, 1e-12, 1e-9, 1e-6, 6e-6, 1e-4, 1e-2, 1.0, 3.0, np.pi - 1e-2,
+                  np.pi - 1e-4, np.pi - 1e-6, np.pi - 1e-8, np.pi):  # fmt: skip
+        for axis in (*np.eye(3), *rng.standard_normal((4, 3))):
+            w = angle * axis / np.linalg.norm(axis)
+            b = Rotation.random(random_state=rng).as_matrix()
+            cases.append((f"angle {angle:.3g}", pin.exp3(w) @ b, b))
+    return cases
+
+
+def test_compiled_rotation_error_matches_pin_log3():
+    """`qp_kernel.rotation_error` (the impedance kernel's e[3:]) is `pin.log3(R_a R_bᵀ)`:
+    below θ = π − 1e-3 within 1e-13 rad (beyond π/2: 1e-13 / sin θ, the product's rounding
+    grows with 1/sin θ there in both); closer to π (where log3 is only defined up to the
+    axis' sign and both use the square-root-precise singular form) the same rotation and
+    angle within 1e-7."""
+    if not qp_kernel.AVAILABLE:
+        pytest.skip("numba is off")
+    rng = np.random.default_rng(12)
+    out = np.zeros(6)
+    for name, Ra, Rb in _rotations_for_log3(rng):
+        qp_kernel.rotation_error(np.ascontiguousarray(Ra), np.ascontiguousarray(Rb), out, 3)
+        got, ref = out[3:], pin.log3(Ra @ Rb.T)
+        theta = np.linalg.norm(ref)
+        assert np.isfinite(got).all(), name
+        if theta < np.pi - 1e-3:
+            tol = 1e-13 if theta < np.pi / 2 else 1e-13 / np.sin(theta)
+            assert np.abs(got - ref).max() < tol, (name, got, ref)
+        else:
+            assert abs(np.linalg.norm(got) - theta) < 1e-7, (name, got, ref)
+            np.testing.assert_allclose(pin.exp3(got), Ra @ Rb.T, atol=1e-7, err_msg=name)
+        assert out[:3].tolist() == [0.0, 0.0, 0.0]  # only out[3:6] written
+
+
 def test_ctrl_c_during_a_solve_reaches_the_process(ctl):
     """OSQP catches SIGINT while it solves and only stops the solve ("Solver
     interrupted"); `QPSolver` hands it on, so a service's Ctrl-C/shutdown handler still runs."""

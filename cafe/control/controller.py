@@ -256,6 +256,13 @@ class ArmController:
                 self.terms.M, self.terms.h, np.zeros(self.qp.n), self._obs_qd, self.dt,
                 tau, z, z.copy(), z.copy(),
             )  # fmt: skip
+            if self.guard.compiled:  # on copies: leaves no state behind
+                mine = (self.qdd_prev, self.tau_qp, self.qd_next_qp, self.tau_cmd_prev)
+                keep = [a.copy() for a in mine]
+                self._finish_solved(np.zeros(self.qp.n), self._obs_q, self._obs_qd, tau)
+                for a, k in zip(mine, keep, strict=True):
+                    a[:] = k
+                self.held_back = self.impact_limited = self.guard.velocity_active = False
         if dist.collision_enabled:
             dist._pairs(self.capsules, Obstacles.join(self.capsules, self.static_obstacles))
             dist.clear()
@@ -400,10 +407,18 @@ class ArmController:
             self.last_osqp_status = osqp_status
             self.last_iterations = self.solver.iterations
             x = self.solver.x
+            guarded = False
             if osqp_status == OSQP_SOLVED:
-                if self._solved_torque(x, qd, tau):
+                if self.qp.compiled and self.guard.compiled:
+                    # Torque, binding rows and guard in one compiled call.
+                    guarded = self._finish_solved(x, q, qd, tau)
+                    ok = guarded
+                else:
+                    ok = self._solved_torque(x, qd, tau)
+                    if ok:
+                        self._binding_rows()
+                if ok:
                     status = ControlStatus.SOLVED
-                    self._binding_rows()
                 else:
                     status = ControlStatus.FALLBACK_NAN
                     self.solver.warm_start()
@@ -418,7 +433,8 @@ class ArmController:
                     tau[:] = self.tau_prev
                     status = ControlStatus.FALLBACK_NAN
                 self.qdd_prev[:] = 0.0
-            self.guard.apply(self.terms, q, qd, tau, self.tau_cmd_prev)
+            if not guarded:
+                self.guard.apply(self.terms, q, qd, tau, self.tau_cmd_prev)
         self.tau_prev[:] = tau
         tau_out[:] = tau
         self.counts[status] += 1
@@ -429,6 +445,24 @@ class ArmController:
         self.last_status = status
         self.last_compute_s = (time.perf_counter_ns() - t0) * 1e-9
         return status
+
+    def _finish_solved(self, x: np.ndarray, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> bool:
+        """`_solved_torque`, `_binding_rows` and `guard.apply` of a solved tick in one
+        `qp_kernel.solved_tick` call (the same kernels inside). False if τ is not finite
+        (then only `tau` was written: the caller falls back and guards)."""
+        terms, guard, qp, dist = self.terms, self.guard, self.qp, self.distances
+        code = qp_kernel.solved_tick(
+            terms.M, terms.h, x, qd, self.dt, tau, self.qdd_prev, self.tau_qp, self.qd_next_qp,
+            self.solver.y, qp.r_dist.start, qp.N, qp.C, dist.active, dist.pairs,
+            terms.M_inv, terms.g, q, self.tau_cmd_prev, guard.q_lo, guard.q_hi,
+            guard.qd_bound, guard._two_brake, guard.qdd_max, guard.step_max, guard.tau_max,
+        )  # fmt: skip
+        if code < 0:
+            return False
+        self.held_back = bool(code & 1)
+        self.impact_limited = bool(code & 2)
+        guard.velocity_active = bool(code & 4)
+        return True
 
     def _solved_torque(self, x: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> bool:
         """τ = M q̈_0 + h from the solution into `tau`; if finite, also `qdd_prev`, `tau_qp`

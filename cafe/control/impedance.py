@@ -88,10 +88,12 @@ class ImpedanceModel:
         """diag(scale) F [N | Nm]."""
         self._tmp6 = np.zeros((6, 6))
         self._p_target = np.zeros(3)
+        self._R_target = np.eye(3)
         self._tmp67 = np.zeros((6, 7))
         self._k_diag = k.astype(float).copy()
         self.compiled = qp_kernel.AVAILABLE
-        """Λ_d⁻¹, D and the clipped wrench by `qp_kernel.impedance_values` (else numpy)."""
+        """The pose error, Λ_d⁻¹, D and the clipped wrench by `qp_kernel.impedance_values`
+        (else numpy and `pin.log3`)."""
 
     def update(
         self,
@@ -103,19 +105,21 @@ class ImpedanceModel:
         """Errors, Λ_d⁻¹, damping and the clipped wrench at the state stored in `terms`;
         `twist_target` [m/s | rad/s] (world axes) is fed forward (None: a still target)."""
         e = self.e
-        e[3:] = pin.log3(terms.R_world_ee @ R_world_target.T)
         if self.compiled:
             if twist_target is None:
                 self.twist_target[:] = 0.0
             else:
                 self.twist_target[:] = twist_target
-            p_t = self._p_target
-            p_t[:] = p_world_target  # an owned float64 copy: one compiled signature
-            qp_kernel.impedance_values(
+            p_t, R_t = self._p_target, self._R_target
+            p_t[:] = p_world_target  # owned float64 copies: one compiled signature
+            R_t[:] = R_world_target
+            qp_kernel.impedance_values(  # the rotation error too (`rotation_error`)
                 terms.v_world_ee,
                 self.twist_target,
                 terms.p_world_ee,
                 p_t,
+                terms.R_world_ee,
+                R_t,
                 terms.J_world_ee,
                 terms.M_inv,
                 self._kk,
@@ -136,6 +140,7 @@ class ImpedanceModel:
                 self.F_clipped,
             )
             return
+        e[3:] = pin.log3(terms.R_world_ee @ R_world_target.T)
         if twist_target is None:
             self.twist_target[:] = 0.0
         else:

@@ -327,6 +327,8 @@ class MpcQP:
                 INF,
             ]
         )
+        self._k_dist_for = None  # the `DistanceRows` whose arrays `_k_dist` holds
+        self._k_dist = ()
         self._k_no_dist = (
             np.zeros((C, NV)),
             np.zeros(C),
@@ -451,16 +453,19 @@ class MpcQP:
         if dist is None or self.C == 0:
             dist_on, d = False, self._k_no_dist
         else:
-            dist_on = bool(dist.active.any())
-            d = (
-                dist.jac,
-                dist.rate,
-                dist.gap,
-                dist.two_brake,
-                dist.floor,
-                dist.one_sided,
-                dist.active,
-            )
+            dist_on = True  # the kernel looks at `active` itself (a numpy any() costs more)
+            if dist is not self._k_dist_for:  # the same arrays every tick: one tuple
+                self._k_dist_for = dist
+                self._k_dist = (
+                    dist.jac,
+                    dist.rate,
+                    dist.gap,
+                    dist.two_brake,
+                    dist.floor,
+                    dist.one_sided,
+                    dist.active,
+                )
+            d = self._k_dist
         qp_kernel.build_values(
             terms.J_world_ee,
             terms.a_world_ee_bias,

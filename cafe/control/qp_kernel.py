@@ -126,7 +126,8 @@ def build_values(
     e,
     e_rate,
     a_target,
-    # distance rows (C may be 0); dist_on: any slot active
+    # distance rows (C may be 0); dist_on: the rows' arrays are this tick's (then the
+    # rows are written if any slot is active), else every row is off
     dist_on,
     d_jac,
     d_rate,
@@ -339,6 +340,12 @@ def build_values(
             hi[r_acc0 + NV * k + i] = ha
     # ---- distance rows (`_rows_distance`)
     if C > 0:
+        if dist_on:
+            dist_on = False
+            for c in range(C):
+                if d_active[c]:
+                    dist_on = True
+                    break
         if not dist_on:
             for p in range(N * C):
                 lo[r_dist0 + p] = -INF
@@ -360,12 +367,88 @@ def build_values(
                     lo[r] = -speed - d_rate[c]
 
 
+_EPS = 2.220446049250313e-16
+_LOG3_PREC = _EPS ** (1.0 / 3.0)
+"""Where `rotation_error` switches to its series (θ → 0) and singular (θ → π) forms:
+pinocchio's `TaylorSeriesExpansion<double>::precision<2>()`, ~6e-6."""
+
+
+@njit(cache=True, nogil=True)
+def rotation_error(R_a, R_b, out, o):
+    """out[o:o+3] = log3(R_a R_bᵀ) [rad]: the rotation vector taking R_b to R_a (the
+    impedance's e[3:] with R_a = R_world_ee, R_b = R_world_target), with the cases and
+    formulas of `pin.log3` (pinocchio 3, spatial/log.hxx): the product re-orthonormalised,
+    θ = acos((tr − 1)/2) with θ/sin θ (its series near 0) times the skew part, and near
+    θ = π the axis from the largest diagonal entry (quaternion-style, atan2 angle). Held to
+    `pin.log3` by tests/test_control_qp.py (within 1e-12 rad away from π, the same
+    rotation at and near π); in the kernel because `pin.log3` plus the product cost ~3 µs
+    of binding per arm and tick."""
+    R = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = R_a[i, 0] * R_b[j, 0] + R_a[i, 1] * R_b[j, 1] + R_a[i, 2] * R_b[j, 2]
+    # Re-orthonormalise: columns 0 and 1 normalised, c2 = c0 × c1, c0 = c1 × c2.
+    n0 = np.sqrt(R[0, 0] * R[0, 0] + R[1, 0] * R[1, 0] + R[2, 0] * R[2, 0])
+    n1 = np.sqrt(R[0, 1] * R[0, 1] + R[1, 1] * R[1, 1] + R[2, 1] * R[2, 1])
+    a0, a1, a2 = R[0, 0] / n0, R[1, 0] / n0, R[2, 0] / n0
+    b0, b1, b2 = R[0, 1] / n1, R[1, 1] / n1, R[2, 1] / n1
+    c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    a0, a1, a2 = b1 * c2 - b2 * c1, b2 * c0 - b0 * c2, b0 * c1 - b1 * c0
+    R[0, 0], R[1, 0], R[2, 0] = a0, a1, a2
+    R[0, 1], R[1, 1], R[2, 1] = b0, b1, b2
+    R[0, 2], R[1, 2], R[2, 2] = c0, c1, c2
+    tr = R[0, 0] + R[1, 1] + R[2, 2]
+    cos_value = (tr - 1.0) / 2.0
+    prec = _LOG3_PREC
+    if cos_value >= -1.0 + prec:
+        if tr <= 3.0 - prec:
+            theta = np.arccos(cos_value)
+        else:
+            theta = np.sqrt(2.0 * (1.0 - cos_value) + _EPS * _EPS)
+        w0 = 0.5 * (R[2, 1] - R[1, 2])
+        w1 = 0.5 * (R[0, 2] - R[2, 0])
+        w2 = 0.5 * (R[1, 0] - R[0, 1])
+        if theta >= prec:
+            t = theta / np.sin(theta)
+        else:
+            s2 = w0 * w0 + w1 * w1 + w2 * w2
+            t = 1.0 + s2 / 6.0 + s2 * s2 * 3.0 / 40.0
+        out[o] = t * w0
+        out[o + 1] = t * w1
+        out[o + 2] = t * w2
+        return
+    # θ near π: the axis from the largest of 2 R_ii − tr + 1 (ties to the lower index).
+    v0 = 2.0 * R[0, 0] - tr + 1.0
+    v1 = 2.0 * R[1, 1] - tr + 1.0
+    v2 = 2.0 * R[2, 2] - tr + 1.0
+    if v0 >= v1:
+        i0, val = (0, v0) if v0 >= v2 else (2, v2)
+    else:
+        i0, val = (1, v1) if v1 >= v2 else (2, v2)
+    i1 = (i0 + 1) % 3
+    i2 = (i0 + 2) % 3
+    s = np.sqrt(val + _EPS + _EPS * _EPS)
+    if R[i2, i1] < R[i1, i2]:
+        s = -s
+    axis = np.empty(3)
+    axis[i0] = s / 2.0
+    axis[i1] = (R[i1, i0] + R[i0, i1]) / (2.0 * s)
+    axis[i2] = (R[i2, i0] + R[i0, i2]) / (2.0 * s)
+    w = (R[i2, i1] - R[i1, i2]) / (2.0 * s)
+    norm = np.sqrt(axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2])
+    angle = 2.0 * np.arctan2(norm, w)
+    for k in range(3):
+        out[o + k] = angle * axis[k] / norm
+
+
 @njit(cache=True, nogil=True)
 def impedance_values(
     v_ee,
     twist_target,
     p_ee,
     p_target,
+    R_ee,
+    R_target,
     J,
     M_inv,
     kk,
@@ -385,12 +468,13 @@ def impedance_values(
     Ds,
     F_clipped,
 ):
-    """`ImpedanceModel.update` after the rotation error e[3:] is set: the position error
-    e[:3] = p_ee − p_target, the error rate ė = v_ee − ẋ_t (`twist_target`),
+    """`ImpedanceModel.update`: the pose error e = [p_ee − p_target ; log3(R_ee R_targetᵀ)]
+    (`rotation_error`), the error rate ė = v_ee − ẋ_t (`twist_target`),
     B = J M⁻¹ Jᵀ (block-diagonal when `decoupled`), D = 2ζ K^½ S^-½ K^½ (S = K^½ B K^½,
     eigenvalues floored), F = K e + D ė clipped per part (same formulas as numpy there)."""
     for i in range(3):
         e[i] = p_ee[i] - p_target[i]
+    rotation_error(R_ee, R_target, e, 3)
     for i in range(6):
         e_rate[i] = v_ee[i] - twist_target[i]
     # B = J M⁻¹ Jᵀ, symmetrised (plain loops: no BLAS/LAPACK call in the tick, see the
@@ -619,4 +703,51 @@ def binding_rows(y, r0, N, C, active, pairs):
             if y[r0 + C * k + c] < -1e-6:
                 code |= 1 if c < pairs else 2
                 break
+    return code
+
+
+@njit(cache=True, nogil=True)
+def solved_tick(
+    # `solved_torque`
+    M,
+    h,
+    x,
+    qd,
+    dt,
+    tau,
+    qdd_prev,
+    tau_qp,
+    qd_next,
+    # `binding_rows`
+    y,
+    r0,
+    N,
+    C,
+    active,
+    pairs,
+    # `guard_values`
+    M_inv,
+    g,
+    q,
+    tau_cmd_prev,
+    q_lo,
+    q_hi,
+    qd_bound,
+    two_brake,
+    qdd_max,
+    step_max,
+    tau_max,
+):
+    """The rest of a tick whose QP solved, in one call (one dispatch instead of three):
+    `solved_torque`; if τ is finite, `binding_rows` and `guard_values` on it. Returns -1
+    when τ is not finite (nothing else done: the caller falls back), else bit 0 / bit 1
+    of `binding_rows` plus 4 when the guard's velocity step changed the command."""
+    if not solved_torque(M, h, x, qd, dt, tau, qdd_prev, tau_qp, qd_next):
+        return -1
+    code = binding_rows(y, r0, N, C, active, pairs)
+    if guard_values(
+        M, M_inv, h, g, q, qd, tau, tau_cmd_prev, dt, q_lo, q_hi, qd_bound, two_brake,
+        qdd_max, step_max, tau_max,
+    ):  # fmt: skip
+        code |= 4
     return code
