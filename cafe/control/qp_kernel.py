@@ -380,9 +380,9 @@ def rotation_error(R_a, R_b, out, o):
     formulas of `pin.log3` (pinocchio 3, spatial/log.hxx): the product re-orthonormalised,
     θ = acos((tr − 1)/2) with θ/sin θ (its series near 0) times the skew part, and near
     θ = π the axis from the largest diagonal entry (quaternion-style, atan2 angle). Held to
-    `pin.log3` by tests/test_control_qp.py (within 1e-12 rad away from π, the same
-    rotation at and near π); in the kernel because `pin.log3` plus the product cost ~3 µs
-    of binding per arm and tick."""
+    `pin.log3` by tests/test_control_qp.py (within 1e-13 rad below π/2, 1e-13 / sin θ up
+    to π − 1e-3, the same rotation and angle nearer π); in the kernel because `pin.log3`
+    plus the product cost ~3 µs of binding per arm and tick."""
     R = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
