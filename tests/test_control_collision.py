@@ -56,6 +56,45 @@ def test_obstacles_are_packed_views(cfg, models):
     assert obs.packed.shape == (4, caps.n + 1, 3)
 
 
+def test_bimanual_obstacles_follow_the_other_arm(cfg, models):
+    """`BimanualController.compute` hands each arm the other arm's capsules as they are
+    this tick (a, b, va, vb in one copy from `ArmCapsules.ends_ab`, which is the same memory
+    as `ends` / `ends_vel`), the static shapes after them unchanged."""
+    from types import SimpleNamespace
+
+    import pinocchio as pin
+
+    from cafe.control.bimanual import BimanualController
+
+    bi = BimanualController(models, cfg)
+    rng = np.random.default_rng(3)
+    taus = {s: np.zeros(7) for s in bi.arms}
+    static = {
+        s: bi._obstacles[s].packed[:, bi.arms[bi.other[s]].capsules.n :].copy() for s in bi.arms
+    }
+    for _ in range(3):
+        states = {}
+        for s in bi.arms:
+            q = np.asarray(cfg.robot.arms[s].home_q) + rng.uniform(-0.2, 0.2, 7)
+            states[s] = SimpleNamespace(q=q, qd=rng.uniform(-0.5, 0.5, 7))
+        bi.observe(states)
+        targets = {}
+        for s in bi.arms:
+            p, R = bi.tcp(s)
+            targets[s] = pin.SE3(R.copy(), p + 0.01)
+        bi.compute(states, targets, taus)
+        for s in bi.arms:
+            caps, obs = bi.arms[bi.other[s]].capsules, bi._obstacles[s]
+            n = caps.n
+            assert np.shares_memory(caps.ends_ab, caps.ends)
+            np.testing.assert_array_equal(obs.a[:n], caps.ends[:n])
+            np.testing.assert_array_equal(obs.b[:n], caps.ends[n:])
+            np.testing.assert_array_equal(obs.va[:n], caps.ends_vel[:n])
+            np.testing.assert_array_equal(obs.vb[:n], caps.ends_vel[n:])
+            np.testing.assert_array_equal(obs.packed[:, n:], static[s])
+            assert np.abs(obs.va[:n]).max() > 0.0  # the other arm was moving
+
+
 def _far_sphere():
     from cafe.control.collision import Obstacles
 

@@ -36,6 +36,15 @@ class BimanualController:
         self._obstacles = {
             s: Obstacles.join(self.arms[self.other[s]].capsules, self._static) for s in ARMS
         }
+        # Per arm: (where the other arm's capsules go in its obstacles, where they come
+        # from): a, b, va, vb in one copy (the same layout on both sides).
+        self._moving = {
+            s: (
+                self._obstacles[s].packed[:, : self.arms[self.other[s]].capsules.n],
+                self.arms[self.other[s]].capsules.ends_ab,
+            )
+            for s in ARMS
+        }
 
     def __getitem__(self, side: str) -> ArmController:
         return self.arms[side]
@@ -71,20 +80,15 @@ class BimanualController:
             observed = self.observe(states)
         out = {}
         for s, c in self.arms.items():
-            obstacles = self._obstacles[s]
-            caps = self.arms[self.other[s]].capsules
-            n = caps.n
-            obstacles.a[:n] = caps.ends[:n]
-            obstacles.b[:n] = caps.ends[n:]
-            obstacles.va[:n] = caps.ends_vel[:n]
-            obstacles.vb[:n] = caps.ends_vel[n:]
+            moving, caps_now = self._moving[s]
+            moving[...] = caps_now  # the other arm's a, b, va, vb
             out[s] = c.compute(
                 states[s].q,
                 states[s].qd,
                 targets[s],
                 taus[s],
                 twist_world_target=None if twists is None else twists.get(s),
-                obstacles=obstacles,
+                obstacles=self._obstacles[s],
                 observed=observed[s],
             )
         return out

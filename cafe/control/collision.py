@@ -85,6 +85,9 @@ class ArmCapsules:
         self.ends = self._out[: 3 * m].reshape(m, 3)
         self.ends_vel = self._out[3 * m : 6 * m].reshape(m, 3)
         self.ends_jac = self._out[6 * m :].reshape(m, 3, NV)
+        self.ends_ab = self._out[: 6 * m].reshape(4, self.n, 3)
+        """The same numbers as (a, b, va, vb) per capsule (n x 3 each): the layout of
+        `Obstacles.packed`, so another arm's obstacles take them in one copy."""
         self._parent_local = np.concatenate([self._parent[:, None], self._local], axis=1)
         """Per endpoint: parent joint, position in its frame [m]."""
         self._bound: pin.Data | None = None
