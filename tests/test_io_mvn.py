@@ -638,7 +638,7 @@ def _c_heap_in_use():
 
 def _growth(call, n, warmup=300):
     """(Python-heap growth by tracemalloc, C-heap growth by mallinfo2 or None) [bytes]
-    over `n` calls of `call(i)`, after a warm-up."""
+    over `n` calls of `call(i)`, after a warm-up, and the three lines that grew most."""
     import gc
     import tracemalloc
 
@@ -662,8 +662,10 @@ def _growth(call, n, warmup=300):
         after = tracemalloc.take_snapshot()
     finally:
         tracemalloc.stop()
-    py = sum(d.size_diff for d in after.compare_to(before, "filename"))
-    return py, (None if c0 is None else c1 - c0)
+    diff = after.compare_to(before, "lineno")
+    py = sum(d.size_diff for d in diff)
+    top = "; ".join(str(d) for d in diff[:3])  # where it grew most (for the message)
+    return py, (None if c0 is None else c1 - c0), top
 
 
 _LEAK_N = 1000
@@ -682,8 +684,8 @@ def test_mvn_decoding_does_not_grow_memory():
         struct.pack_into(">I", data, 6, i + 1)  # a new sample counter each time
         assert isinstance(dec.decode(data), PoseSample)
 
-    py, c = _growth(decode, _LEAK_N)
-    assert py < _LEAK_BUDGET, f"Python heap grew {py} B"
+    py, c, top = _growth(decode, _LEAK_N)
+    assert py < _LEAK_BUDGET, f"Python heap grew {py} B: {top}"
     if c is not None:
         assert c < _LEAK_BUDGET, f"C heap grew {c} B"
 
@@ -691,8 +693,8 @@ def test_mvn_decoding_does_not_grow_memory():
 def test_demo_operator_encoding_does_not_grow_memory():
     from cafe.service import demo
 
-    py, c = _growth(lambda i: encode_mvn_pose(i, i, demo.mvn_segments(i / 60.0)), _LEAK_N // 4)
-    assert py < _LEAK_BUDGET, f"Python heap grew {py} B"
+    py, c, top = _growth(lambda i: encode_mvn_pose(i, i, demo.mvn_segments(i / 60.0)), _LEAK_N // 4)
+    assert py < _LEAK_BUDGET, f"Python heap grew {py} B: {top}"
     if c is not None:
         assert c < _LEAK_BUDGET, f"C heap grew {c} B"
 
@@ -704,7 +706,7 @@ def test_leak_detector_sees_the_pinocchio_leak():
     if _c_heap_in_use() is None:
         pytest.skip("needs glibc mallinfo2")
     R = Rotation.from_euler("xyz", [0.1, 0.2, 0.3]).as_matrix()
-    _, c = _growth(lambda i: pin.Quaternion(R), _LEAK_N)
+    _, c, _ = _growth(lambda i: pin.Quaternion(R), _LEAK_N)
     if c < _LEAK_N * 40:
         pytest.skip("this pinocchio build does not leak in pin.Quaternion(3x3)")
     assert c >= _LEAK_BUDGET
