@@ -454,8 +454,7 @@ class ArmController:
         code = qp_kernel.solved_tick(
             terms.M, terms.h, x, qd, self.dt, tau, self.qdd_prev, self.tau_qp, self.qd_next_qp,
             self.solver.y, qp.r_dist.start, qp.N, qp.C, dist.active, dist.pairs,
-            terms.M_inv, terms.g, q, self.tau_cmd_prev, guard.q_lo, guard.q_hi,
-            guard.qd_bound, guard._two_brake, guard.qdd_max, guard.step_max, guard.tau_max,
+            terms.M_inv, terms.g, q, self.tau_cmd_prev, *guard.kernel_limits(),
         )  # fmt: skip
         if code < 0:
             return False

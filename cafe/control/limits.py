@@ -72,6 +72,19 @@ class CommandGuard:
         self.compiled = qp_kernel.AVAILABLE
         """`apply` runs `qp_kernel.guard_values` (else the numpy methods)."""
 
+    def kernel_limits(self) -> tuple:
+        """The guard's limits as `qp_kernel.guard_values` (and `solved_tick`) take them,
+        in their order, after the state and `dt`."""
+        return (
+            self.q_lo,
+            self.q_hi,
+            self.qd_bound,
+            self._two_brake,
+            self.qdd_max,
+            self.step_max,
+            self.tau_max,
+        )
+
     def velocity_bounds(self, q: np.ndarray, qd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(v_lo, v_hi) [rad/s] the next velocity must stay within (owned arrays)."""
         d = self._d
@@ -150,13 +163,7 @@ class CommandGuard:
                 tau,
                 tau_cmd_prev,
                 self.dt,
-                self.q_lo,
-                self.q_hi,
-                self.qd_bound,
-                self._two_brake,
-                self.qdd_max,
-                self.step_max,
-                self.tau_max,
+                *self.kernel_limits(),
             )
             return
         self.velocity_active = self.limit_velocity(terms, q, qd, tau)

@@ -367,7 +367,7 @@ def build_values(
                     lo[r] = -speed - d_rate[c]
 
 
-_EPS = 2.220446049250313e-16
+_EPS = float(np.finfo(np.float64).eps)
 _LOG3_PREC = _EPS ** (1.0 / 3.0)
 """Where `rotation_error` switches to its series (θ → 0) and singular (θ → π) forms:
 pinocchio's `TaylorSeriesExpansion<double>::precision<2>()`, ~6e-6."""
@@ -725,7 +725,7 @@ def solved_tick(
     C,
     active,
     pairs,
-    # `guard_values`
+    # `guard_values` (`CommandGuard.kernel_limits` from q_lo on)
     M_inv,
     g,
     q,
