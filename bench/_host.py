@@ -18,6 +18,7 @@ process on the machine, this one included), `idle` is idle + iowait.
 
 from __future__ import annotations
 
+import platform
 from pathlib import Path
 
 _FIELDS = ("user", "nice", "system", "idle", "iowait", "irq", "softirq", "steal")
@@ -83,3 +84,48 @@ def describe(share: dict | None) -> str:
         f"host steal {a['steal']:.1f} % of the vCPU time ({each}); busy {a['busy']:.1f} %, "
         f"idle {a['idle']:.1f} % (every process)"
     )
+
+
+# AMD families by microarchitecture (AMD's family/model tables): the same "AMD EPYC" model
+# name covers hosts that ran this project's loop 2.5x apart (docs/benchmarks.md, "twelfth
+# pass"), so every benchmark names the generation too.
+def _amd_generation(family: int, model: int) -> str | None:
+    if family == 0x17:
+        return "Zen 2" if model >= 0x30 else "Zen / Zen+"
+    if family == 0x19:
+        return "Zen 4" if 0x10 <= model <= 0x1F or 0x60 <= model <= 0xAF else "Zen 3"
+    if family == 0x1A:
+        return "Zen 5"
+    return None
+
+
+def cpu_name(text: str | None = None) -> str:
+    """The CPU as the benchmarks name it, from `/proc/cpuinfo` (or `text`): the model name,
+    then family, model and stepping, the AMD generation where known, and "VM" where the
+    kernel sees a hypervisor, e.g. "AMD EPYC (family 26 model 2 stepping 1, Zen 5; VM)".
+    `platform.processor()` where /proc/cpuinfo has no model name."""
+    if text is None:
+        try:
+            text = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            text = ""
+    fields: dict[str, str] = {}
+    for line in text.splitlines():
+        if not line.strip():
+            break  # the first processor's block is enough
+        key, sep, value = line.partition(":")
+        if sep:
+            fields.setdefault(key.strip(), value.strip())
+    name = fields.get("model name") or platform.processor() or platform.machine() or "unknown"
+    try:
+        family, model = int(fields["cpu family"]), int(fields["model"])
+    except (KeyError, ValueError):
+        return name
+    ident = f"family {family} model {model}"
+    if fields.get("stepping", "").isdigit():
+        ident += f" stepping {fields['stepping']}"
+    gen = _amd_generation(family, model) if fields.get("vendor_id") == "AuthenticAMD" else None
+    extra = [gen] if gen else []
+    if "hypervisor" in fields.get("flags", "").split():
+        extra.append("VM")
+    return f"{name} ({ident}" + (f", {'; '.join(extra)}" if extra else "") + ")"

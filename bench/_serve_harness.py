@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import socket
 import subprocess
 import sys
@@ -19,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from _host import cpu_name  # bench/ is the script's folder
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -48,16 +48,10 @@ def percentiles(values, ps=(50, 95, 99)) -> dict[str, float]:
 
 
 def machine() -> dict:
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    """The machine a benchmark ran on: the CPU as `_host.cpu_name` names it (model name,
+    family/model/stepping, AMD generation, VM), cores, Python, load at the start."""
     return {
-        "cpu": cpu,
+        "cpu": cpu_name(),
         "cores": os.cpu_count(),
         "python": sys.version.split()[0],
         "loadavg_at_start": os.getloadavg(),

@@ -11,22 +11,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import struct
 import time
 
 import numpy as np
-
-
-def _cpu() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
+from _host import cpu_name  # bench/ is the script's folder
 
 
 def _stats(ns: list[int]) -> dict[str, float]:
@@ -88,7 +77,7 @@ def main() -> None:
             fn(dec, i)
             ns.append(time.perf_counter_ns() - t0)
         results[name] = _stats(ns)
-    out = {"cpu": _cpu(), "n": args.n, "results": results}
+    out = {"cpu": cpu_name(), "n": args.n, "results": results}
     if args.json:
         print(json.dumps(out, indent=2))
         return

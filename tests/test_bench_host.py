@@ -66,3 +66,61 @@ def test_this_machine_reads():
         pytest.skip("no /proc/stat here")
     assert "cpu" in snap and "cpu0" in snap
     assert all(len(v) == 8 for v in snap.values())
+
+
+def _cpuinfo(vendor: str, family: int, model: int, name: str, flags: str = "fpu sse2") -> str:
+    block = (
+        f"processor\t: 0\nvendor_id\t: {vendor}\ncpu family\t: {family}\nmodel\t\t: {model}\n"
+        f"model name\t: {name}\nstepping\t: 1\nflags\t\t: {flags}\n"
+    )
+    # A second processor that disagrees: only the first block is read.
+    return block + "\n" + block.replace(f"model name\t: {name}", "model name\t: other")
+
+
+@pytest.mark.parametrize(
+    "text, expected",
+    [
+        pytest.param(
+            _cpuinfo("AuthenticAMD", 26, 2, "AMD EPYC", "fpu avx512f hypervisor"),
+            "AMD EPYC (family 26 model 2 stepping 1, Zen 5; VM)",
+            id="zen5-vm",
+        ),
+        pytest.param(
+            _cpuinfo("AuthenticAMD", 25, 1, "AMD EPYC 7B13", "fpu hypervisor"),
+            "AMD EPYC 7B13 (family 25 model 1 stepping 1, Zen 3; VM)",
+            id="zen3-vm",
+        ),
+        pytest.param(
+            _cpuinfo("AuthenticAMD", 25, 17, "AMD EPYC 9R14"),
+            "AMD EPYC 9R14 (family 25 model 17 stepping 1, Zen 4)",
+            id="zen4-bare-metal",
+        ),
+        pytest.param(
+            _cpuinfo("AuthenticAMD", 23, 49, "AMD EPYC 7R32", "hypervisor"),
+            "AMD EPYC 7R32 (family 23 model 49 stepping 1, Zen 2; VM)",
+            id="zen2-vm",
+        ),
+        pytest.param(
+            _cpuinfo("GenuineIntel", 6, 143, "Intel(R) Xeon(R) Platinum 8488C", "hypervisor"),
+            "Intel(R) Xeon(R) Platinum 8488C (family 6 model 143 stepping 1, VM)",
+            id="intel-vm",
+        ),
+        pytest.param("processor\t: 0\nmodel name\t: Some CPU\n", "Some CPU", id="no-family-fields"),
+    ],
+)
+def test_cpu_name_says_family_generation_and_vm(text, expected):
+    assert host.cpu_name(text) == expected
+
+
+@pytest.mark.parametrize(
+    "processor, machine, expected",
+    [
+        pytest.param("x86_64", "x86_64", "x86_64", id="processor"),
+        pytest.param("", "aarch64", "aarch64", id="machine"),
+        pytest.param("", "", "unknown", id="nothing"),
+    ],
+)
+def test_cpu_name_without_cpuinfo_falls_back_to_platform(monkeypatch, processor, machine, expected):
+    monkeypatch.setattr(host.platform, "processor", lambda: processor)
+    monkeypatch.setattr(host.platform, "machine", lambda: machine)
+    assert host.cpu_name("") == expected
