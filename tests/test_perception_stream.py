@@ -195,6 +195,27 @@ def test_view_wanted_only_for_the_simulated_robot_when_enabled(cfg):
     assert not view_wanted(config_from_dict(data, "test"))
 
 
+async def test_the_perception_process_signals_once_its_page_is_served(cfg):
+    """The service's first tick waits for this (`cafe.child_process`): the byte on
+    `--ready-fd` comes once the renderer is open and the page answers."""
+    from cafe.perception.launch import ViewProcess
+    from tests.perception_helpers import free_tcp_port
+
+    gl_or_skip()
+    data = cfg.model_dump(mode="json")
+    data["vis"]["stream"]["port"] = free_tcp_port()
+    view = ViewProcess(config_from_dict(data, "test"), "tcp://127.0.0.1:1")  # no publisher
+    view.start()
+    try:
+        assert await asyncio.wait_for(view.wait_ready(), 120.0) is True
+        async with aiohttp.ClientSession() as http:
+            async with http.get(view.url) as r:
+                assert r.status == 200  # already served when it said so: no retry needed
+        assert view.running()
+    finally:
+        assert await view.stop() == 0
+
+
 async def test_cafe_serve_starts_the_view_and_stops_both_cleanly(cfg, tmp_path):
     """`cafe serve` as a user runs it: the banner names the page, the page and its script
     are served, SIGINT stops the service (exit 0) and the perception process with it."""

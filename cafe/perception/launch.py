@@ -29,6 +29,8 @@ def view_wanted(cfg: CafeConfig, enabled: bool = True) -> bool:
 class ViewProcess(ChildProcess):
     """The perception process as seen from the service."""
 
+    name = "the perception process"
+
     def __init__(self, cfg: CafeConfig, endpoint: str, extra_args: list[str] | None = None) -> None:
         super().__init__()
         self.cfg = cfg

@@ -1,10 +1,12 @@
 """`python -m cafe.perception`: the perception process (started by `cafe serve`).
 
-    python -m cafe.perception [--config PATH] [--zmq ENDPOINT] [--parent-pid PID]
+    python -m cafe.perception [--config PATH] [--zmq ENDPOINT] [--parent-pid PID] [--ready-fd N]
 
 Lowers its own priority (`vis.stream.nice`) before anything else starts a thread, builds
 the camera source and the web server, prints `cafe view: http://HOST:PORT/` on stdout once
-the page is being served, and runs until SIGINT/SIGTERM or until its parent exits.
+the page is being served (then one byte to `--ready-fd`: the service starts its control
+loop after its children's start-up, `cafe.child_process`), and runs until SIGINT/SIGTERM
+or until its parent exits.
 Errors derived from `CafeError` print one line on stderr (exit 2 for a config error, 1
 otherwise).
 """
@@ -18,7 +20,7 @@ import os
 import signal
 import sys
 
-from cafe.child_process import avoid_cpu
+from cafe.child_process import avoid_cpu, signal_ready
 from cafe.config import CafeConfig, load_config
 from cafe.errors import CafeError, ConfigError
 from cafe.perception.priority import lower_priority
@@ -67,7 +69,9 @@ def make_recording(cfg: CafeConfig, source: CameraSource, root: str, task: str, 
     return RecordingSession(rec, task, auto=auto)
 
 
-async def _run(cfg: CafeConfig, endpoint: str, parent_pid: int | None, record=None) -> int:
+async def _run(
+    cfg: CafeConfig, endpoint: str, parent_pid: int | None, record=None, ready_fd=None
+) -> int:
     from cafe.perception.server import ViewServer
 
     st = cfg.vis.stream
@@ -111,11 +115,13 @@ async def _run(cfg: CafeConfig, endpoint: str, parent_pid: int | None, record=No
     else:  # started by `cafe serve`: the terminal's Ctrl-C is the service's to handle
         signal.signal(signal.SIGINT, signal.SIG_IGN)
     await server.start()
+
+    def ready() -> None:
+        print(f"cafe view: {server.url}", flush=True)
+        signal_ready(ready_fd)  # the service's control loop may start now
+
     try:
-        await proc.run(
-            parent_pid,
-            ready=lambda: print(f"cafe view: {server.url}", flush=True),
-        )
+        await proc.run(parent_pid, ready=ready)
     finally:
         if session is not None:
             await session.aclose()  # save (or, for the demo, discard) the open episode
@@ -136,6 +142,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--auto", action="store_true", help="episodes follow the arms' engagement (demo)"
     )
+    parser.add_argument(
+        "--ready-fd", type=int, default=None, help="write one byte here once started up"
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(message)s", stream=sys.stderr)
     try:
@@ -146,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
         record = None
         if args.record:
             record = (args.record, args.task or "teleoperation demonstration", args.auto)
-        return asyncio.run(_run(cfg, args.zmq or cfg.network.zmq_pub, args.parent_pid, record))
+        endpoint = args.zmq or cfg.network.zmq_pub
+        return asyncio.run(_run(cfg, endpoint, args.parent_pid, record, args.ready_fd))
     except ConfigError as exc:
         print(f"cafe view: {exc}", file=sys.stderr)
         return 2

@@ -55,6 +55,7 @@ async def _serve(
     view: bool = True,
     record: tuple[str, str | None] | None = None,
 ) -> int:
+    from cafe.child_process import READY_TIMEOUT, wait_all_ready
     from cafe.io.zmq_pub import PublisherError
     from cafe.perception.launch import ViewProcess, view_wanted
     from cafe.service.demo_process import DemoProcess
@@ -103,6 +104,15 @@ async def _serve(
     print(f"  QP solver       {service.core.control.solver_line()}  [control]", flush=True)
     if view_proc is not None:
         print(f"  operator view   {view_proc.url}  (perception process, pid {view_proc.pid})")
+    # The first tick after the children's start-up (imports, renderer, sockets: seconds of
+    # CPU on both cores), not beside it; the arms are not commanded meanwhile.
+    children = [c for c in (view_proc, demo_proc) if c is not None]
+    for child in await wait_all_ready(children, READY_TIMEOUT, service.stop_requested):
+        print(
+            f"cafe: {child.name} did not finish starting up within {READY_TIMEOUT:g} s; "
+            "the control loop starts anyway",
+            flush=True,
+        )
     try:
         await service.main_loop(duration)
     finally:

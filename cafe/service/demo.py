@@ -37,7 +37,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
-from cafe.child_process import avoid_cpu
+from cafe.child_process import avoid_cpu, signal_ready
 from cafe.io.controller import ControllerRaw, encode_controller
 from cafe.io.mvn import FOREARM, HAND, SEG_T8, UPPER_ARM, encode_mvn_pose, mvn_hand_orientation
 
@@ -261,7 +261,9 @@ class DemoOperator:
         self._send(data, self.controller_addr)
 
 
-async def _serve(host: str, pose_port: int, controller_port: int, parent_pid: int | None):
+async def _serve(
+    host: str, pose_port: int, controller_port: int, parent_pid: int | None, ready_fd: int | None
+):
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     loop.add_signal_handler(signal.SIGTERM, stop.set)
@@ -269,7 +271,9 @@ async def _serve(host: str, pose_port: int, controller_port: int, parent_pid: in
         loop.add_signal_handler(signal.SIGINT, stop.set)
     else:  # started by `cafe serve --demo`: the terminal's Ctrl-C is the service's
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-    task = loop.create_task(DemoOperator(host, pose_port, controller_port).run(time.perf_counter))
+    operator = DemoOperator(host, pose_port, controller_port)
+    signal_ready(ready_fd)  # imported and the socket open: the service may start its loop
+    task = loop.create_task(operator.run(time.perf_counter))
     while not stop.is_set() and not task.done():
         try:
             await asyncio.wait_for(stop.wait(), timeout=0.2)
@@ -289,6 +293,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--controller-port", type=int, required=True)
     parser.add_argument("--parent-pid", type=int, default=None, help="exit when it exits")
     parser.add_argument("--avoid-cpu", type=int, default=None, help="keep off this CPU")
+    parser.add_argument(
+        "--ready-fd", type=int, default=None, help="write one byte here once started up"
+    )
     args = parser.parse_args(argv)
     avoid_cpu(args.avoid_cpu)
     try:
@@ -297,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
         run = asyncio.run
     else:
         run = uvloop.run
-    run(_serve(args.host, args.pose_port, args.controller_port, args.parent_pid))
+    run(_serve(args.host, args.pose_port, args.controller_port, args.parent_pid, args.ready_fd))
     return 0
 
 

@@ -23,6 +23,8 @@ from cafe.child_process import ChildProcess
 class DemoProcess(ChildProcess):
     """`python -m cafe.service.demo` sending to the service's UDP ports."""
 
+    name = "the demo operator"
+
     def __init__(
         self, host: str, pose_port: int, controller_port: int, avoid_cpu: int | None = None
     ) -> None:

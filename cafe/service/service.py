@@ -235,6 +235,11 @@ class Service:
     def request_stop(self) -> None:
         self._stop.set()
 
+    @property
+    def stop_requested(self) -> asyncio.Event:
+        """Set once a stop was asked for (a signal, `request_stop`): wait on it, do not set."""
+        return self._stop
+
     # ------------------------------------------------------------------ control
     def _tick(self) -> None:
         core, stats = self.core, self.stats
