@@ -66,7 +66,8 @@ async def wait_all_ready(
     finally:
         for task in [*pending, *others]:
             task.cancel()
-        await asyncio.gather(*pending, *others, return_exceptions=True)
+        # Collects every outcome (a failed wait counts as "not waiting any more").
+        await asyncio.gather(*waits, *others, return_exceptions=True)
     return [waits[t] for t in pending]
 
 
