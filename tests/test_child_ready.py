@@ -11,7 +11,6 @@ import pytest
 
 from cafe import child_process
 from cafe.child_process import ChildProcess, wait_all_ready
-from cafe.service.demo_process import DemoProcess
 from tests.service_helpers import loopback_config
 
 # A child as the service starts it: `--ready-fd N` last on its command line.
@@ -92,27 +91,6 @@ async def test_a_child_whose_service_stopped_listening_still_runs(children, tmp_
             break
         await asyncio.sleep(0.1)
     assert marker.exists() and late.running()
-
-
-async def test_the_demo_operator_signals_before_its_first_datagram():
-    import socket
-
-    pose = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    pose.bind(("127.0.0.1", 0))
-    pose.setblocking(False)
-    ctrl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    ctrl.bind(("127.0.0.1", 0))
-    proc = DemoProcess("127.0.0.1", pose.getsockname()[1], ctrl.getsockname()[1])
-    proc.start()
-    try:
-        assert await asyncio.wait_for(proc.wait_ready(), 60.0) is True
-        loop = asyncio.get_running_loop()
-        data = await asyncio.wait_for(loop.sock_recv(pose, 65536), 30.0)
-        assert data[:6] == b"MXTP02"
-    finally:
-        proc.stop_blocking()
-        pose.close()
-        ctrl.close()
 
 
 async def test_cafe_serve_ticks_only_after_its_children_started_up(cfg, monkeypatch, capsys):

@@ -3,6 +3,7 @@ real datagrams on real loopback sockets, Ctrl-C left to the service, SIGTERM sto
 
 from __future__ import annotations
 
+import asyncio
 import os
 import signal
 import socket
@@ -55,3 +56,12 @@ def test_it_sends_the_script_and_ignores_ctrl_c_until_the_service_stops_it(demo)
     assert proc.running()
     assert proc.stop_blocking() == 0  # SIGTERM: a clean exit, not a kill
     assert not proc.running()
+
+
+def test_it_signals_its_start_up_to_the_service_then_sends(demo):
+    """`--ready-fd` (`cafe.child_process`): the service's first tick waits for this byte,
+    written once the script is imported and its socket open."""
+    proc, pose, _ = demo
+    assert asyncio.run(asyncio.wait_for(proc.wait_ready(), 60.0)) is True
+    assert pose.recvfrom(65536)[0][:6] == b"MXTP02"
+    assert proc.running()
