@@ -4,6 +4,7 @@
     python bench/targets.py --json bench/results/targets.json
     python bench/targets.py --runs loop,khz                   # some of the runs
     python bench/targets.py --duration 20 --demo-duration 60  # shorter: a smoke run only
+    python bench/targets.py --probe-ticks 0                   # without the speed probes
 
 The runs (each in its own process, in this order; nothing else should run meanwhile):
 
@@ -22,6 +23,16 @@ to another guest; compare runs only at similar steal; for the loop runs that of
 `bench/loop.py`'s measured window, for the demo that of the whole process). The targets
 are the issue's; they are judged here, in a benchmark, never in a test. Shorter runs than
 the issue's are labelled as such in the table: they are no verdict.
+
+Steal does not tell the whole state of a VM's host: the 2-core Zen 5 VM ran the same code
+2.5× slower for a quarter of an hour at 0.0 % steal (docs/benchmarks.md, "twelfth pass").
+So before the first run, between runs and after the last, a speed probe runs the
+controllers alone (`bench/solver.py --ticks 1000 --no-gil`, ~5 s: both arms' compute
+p50 [µs], lock-step, no loop, no sockets); each row carries the probes on either side of
+its run (`probe` column: before→after), and a run whose two probes differ by more than
+`PROBE_CHANGE`× is named under the table: the host changed speed during it, and its
+verdict says as much about the host as about the code. Compare verdicts across sessions
+at similar probes.
 """
 
 from __future__ import annotations
@@ -47,6 +58,11 @@ DEMO_S = 600.0
 
 RUNS = ("loop", "demo", "load_rt", "load", "khz")
 
+PROBE_TICKS = 1000
+"""Measured ticks of each speed probe (`bench/solver.py --ticks`)."""
+PROBE_CHANGE = 1.5
+"""A run whose probes before and after differ by more than this factor is named."""
+
 
 @dataclass
 class Row:
@@ -63,6 +79,15 @@ class Row:
     """Host steal over the run [% of the vCPU time], None where unknown."""
     full_length: bool
     """The run was as long as the issue's; a shorter one is no verdict."""
+    probe_before_us: float | None = None
+    """The speed probe right before the run: both arms' compute p50 [µs]; None: none ran."""
+    probe_after_us: float | None = None
+    """The speed probe right after the run [µs] (the next run's `probe_before_us`)."""
+
+    def probe_text(self) -> str:
+        """'131→296' ([µs], before→after); '-' for a probe that did not run."""
+        b, a = self.probe_before_us, self.probe_after_us
+        return f"{'-' if b is None else f'{b:.0f}'}→{'-' if a is None else f'{a:.0f}'}"
 
     @property
     def met(self) -> bool | None:
@@ -191,6 +216,46 @@ def run_demo(duration: float) -> tuple[dict, float | None]:
     return result, steal
 
 
+def probe_result(doc: dict) -> dict:
+    """What a speed probe's `bench/solver.py --json` document says of the host: both arms'
+    compute p50 (wall clock and thread CPU time) [µs] and the steal over it [%]."""
+    both = doc.get("both_arms") or {}
+    steal = ((doc.get("host") or {}).get("all") or {}).get("steal")
+    return {
+        "both_arms_p50_us": (both.get("compute_us") or {}).get("p50"),
+        "both_arms_cpu_p50_us": (both.get("compute_cpu_us") or {}).get("p50"),
+        "steal": steal,
+    }
+
+
+def run_probe(ticks: int, warmup: int = 200) -> dict:
+    """One speed probe (`bench/solver.py --ticks N --warmup W --no-gil`); on a failure the
+    result says why (`error`) and has no value."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "probe.json"
+        cmd = [sys.executable, "bench/solver.py", "--ticks", str(ticks), "--warmup", str(warmup)]
+        cmd += ["--no-gil", "--json", str(out)]
+        try:
+            proc = _run(cmd, timeout=120 + ticks * 0.01)
+        except subprocess.TimeoutExpired as exc:
+            return {"both_arms_p50_us": None, "error": str(exc)}
+        if proc.returncode != 0 or not out.is_file():
+            tail = (proc.stdout + proc.stderr).strip().splitlines()[-3:]
+            return {"both_arms_p50_us": None, "error": f"rc {proc.returncode}: {tail}"}
+        return probe_result(json.loads(out.read_text()))
+
+
+def speed_changes(rows: list[Row], factor: float = PROBE_CHANGE) -> list[str]:
+    """The runs (once each, in order) whose probes before and after differ by more than
+    `factor`, as "run (before→after µs)"."""
+    named: dict[str, str] = {}
+    for r in rows:
+        b, a = r.probe_before_us, r.probe_after_us
+        if b and a and max(a / b, b / a) > factor:
+            named.setdefault(r.run, f"{r.run} ({r.probe_text()} us)")
+    return list(named.values())
+
+
 def _number(v: float) -> str:
     """1336.6 → '1337', 2.62 → '2.62', 0.0005 → '0.0005' (no exponents in the table)."""
     return f"{v:.0f}" if abs(v) >= 100 else f"{v:.3g}" if abs(v) >= 1e-3 else f"{v:.2g}"
@@ -199,8 +264,8 @@ def _number(v: float) -> str:
 def table(rows: list[Row]) -> str:
     lines = [
         f"{'run':8s} {'target':40s} {'measured':>10s} {'limit':>8s} {'unit':5s} "
-        f"{'steal':>6s}  verdict",
-        "-" * 96,
+        f"{'steal':>6s} {'probe':>9s}  verdict",
+        "-" * 106,
     ]
     for r in rows:
         measured = "-" if r.measured is None else _number(r.measured)
@@ -208,7 +273,7 @@ def table(rows: list[Row]) -> str:
         steal = "?" if r.steal is None else f"{r.steal:.1f}%"
         lines.append(
             f"{r.run:8s} {r.target:40s} {measured:>10s} {limit:>8s} {r.unit:5s} "
-            f"{steal:>6s}  {r.verdict()}"
+            f"{steal:>6s} {r.probe_text():>9s}  {r.verdict()}"
         )
     return "\n".join(lines)
 
@@ -218,6 +283,12 @@ def main() -> int:
     ap.add_argument("--runs", default=",".join(RUNS), help=f"comma-separated, of {RUNS}")
     ap.add_argument("--duration", type=float, default=LOOP_S, help="each loop run [s]")
     ap.add_argument("--demo-duration", type=float, default=DEMO_S, help="the demo run [s]")
+    ap.add_argument(
+        "--probe-ticks",
+        type=int,
+        default=PROBE_TICKS,
+        help="ticks of each host speed probe (bench/solver.py) around the runs; 0: none",
+    )
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
     runs = [r.strip() for r in args.runs.split(",") if r.strip()]
@@ -229,7 +300,21 @@ def main() -> int:
     print(f"cafe targets (issue 12) — {m['cpu']} ({m['cores']} cores); runs: {', '.join(runs)}")
     rows: list[Row] = []
     results: dict[str, dict] = {}
+    probes: list[dict] = []
+
+    def probe() -> float | None:
+        if args.probe_ticks <= 0:
+            return None
+        result = run_probe(args.probe_ticks)
+        probes.append(result)
+        value = result.get("both_arms_p50_us")
+        said = "failed: " + result.get("error", "?") if value is None else f"{value:.0f} us"
+        print(f"  probe: bench/solver.py --ticks {args.probe_ticks}, both arms p50 {said}")
+        return value
+
+    before = probe()
     for name in runs:
+        first = len(rows)
         # A run that fails is reported ("no value") and the others still run.
         if name == "demo":
             print(f"  demo: cafe serve --demo --duration {args.demo_duration:g} ...", flush=True)
@@ -250,8 +335,24 @@ def main() -> int:
                 result = {"error": str(exc)}
             results[name] = result
             rows += judge_loop(name, result, args.duration >= LOOP_S)
+        after = probe()
+        results[name]["probe_us"] = [before, after]
+        for r in rows[first:]:
+            r.probe_before_us, r.probe_after_us = before, after
+        before = after
     print()
     print(table(rows))
+    if probes:
+        print(
+            "probe: bench/solver.py both arms' compute p50 [us] before→after each run "
+            "(the host's speed; lower is faster)"
+        )
+    changed = speed_changes(rows)
+    if changed:
+        print(
+            f"the host's speed changed by more than {PROBE_CHANGE:g}x during: "
+            f"{', '.join(changed)}; those verdicts are the host's as much as the code's"
+        )
     if args.json:
         write_report(
             {
@@ -259,6 +360,8 @@ def main() -> int:
                 "command": "python bench/targets.py " + " ".join(sys.argv[1:]),
                 "targets": [{**asdict(r), "met": r.met, "verdict": r.verdict()} for r in rows],
                 "runs": results,
+                "probes": probes,
+                "speed_changed_during": changed,
             },
             args.json,
         )

@@ -152,3 +152,76 @@ def test_loop_arguments_per_run():
     assert targets.loop_args("loop", 60) == ["--duration", "60"]
     assert targets.loop_args("load_rt", 60) == ["--duration", "60", "--load", "1", "--realtime"]
     assert targets.loop_args("khz", 20.5) == ["--duration", "20.5", "--rate-hz", "1000"]
+
+
+# ---------------------------------------------------------------- host speed probes
+def solver_doc(p50=131.0, cpu_p50=129.5, steal=0.2):
+    """The keys of a `bench/solver.py --json` document that a probe reads (µs, %)."""
+    return {
+        "both_arms": {
+            "compute_us": {"p50": p50, "p99": 2 * p50},
+            "compute_cpu_us": {"p50": cpu_p50, "p99": 2 * cpu_p50},
+        },
+        "host": {"all": {"steal": steal, "busy": 50.0, "idle": 49.0}},
+    }
+
+
+def test_probe_reads_the_solver_document():
+    assert targets.probe_result(solver_doc()) == {
+        "both_arms_p50_us": 131.0,
+        "both_arms_cpu_p50_us": 129.5,
+        "steal": 0.2,
+    }
+
+
+def test_probe_of_an_incomplete_document_has_no_value():
+    assert targets.probe_result({}) == {
+        "both_arms_p50_us": None,
+        "both_arms_cpu_p50_us": None,
+        "steal": None,
+    }
+
+
+def test_probe_runs_the_real_solver_benchmark():
+    """The probe's command and the solver benchmark's JSON keys agree (a tiny real run)."""
+    result = targets.run_probe(ticks=20, warmup=10)
+    assert "error" not in result, result
+    assert result["both_arms_p50_us"] > 0 and result["both_arms_cpu_p50_us"] > 0
+
+
+def probed_row(run, before, after):
+    return targets.Row(run, "missed ticks", 0.0, 0.1, "%", 0.1, True, before, after)
+
+
+@pytest.mark.parametrize(
+    ("before", "after", "text"),
+    [(131.0, 296.4, "131→296"), (None, 101.2, "-→101"), (None, None, "-→-")],
+    ids=["both", "no-probe-before", "no-probes"],
+)
+def test_probe_column(before, after, text):
+    row = probed_row("khz", before, after)
+    assert row.probe_text() == text
+    assert text in targets.table([row])
+
+
+@pytest.mark.parametrize(
+    ("before", "after", "named"),
+    [
+        (131.0, 140.0, False),
+        (131.0, 196.0, False),  # 1.496x: within the factor
+        (131.0, 197.0, True),
+        (296.0, 131.0, True),  # faster during the run counts too
+        (None, 296.0, False),  # a probe missing: nothing to compare
+    ],
+    ids=["steady", "just-within", "slower", "faster", "probe-missing"],
+)
+def test_speed_change_during_a_run(before, after, named):
+    assert targets.speed_changes([probed_row("load", before, after)]) == (
+        [f"load ({probed_row('load', before, after).probe_text()} us)"] if named else []
+    )
+
+
+def test_a_run_with_several_targets_is_named_once():
+    rows = [probed_row("loop", 101.0, 300.0), probed_row("loop", 101.0, 300.0)]
+    rows.append(probed_row("khz", 300.0, 290.0))
+    assert targets.speed_changes(rows) == ["loop (101→300 us)"]
