@@ -10,7 +10,7 @@ pytestmark = pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="SCHED_BA
 
 PROBE = """
 import os, threading
-from cafe.perception.priority import lower_priority
+from cafe.priority import lower_priority
 before = os.getpriority(os.PRIO_PROCESS, 0)
 done = lower_priority({nice})
 seen = {{}}

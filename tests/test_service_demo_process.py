@@ -65,3 +65,18 @@ def test_it_signals_its_start_up_to_the_service_then_sends(demo):
     assert asyncio.run(asyncio.wait_for(proc.wait_ready(), 60.0)) is True
     assert pose.recvfrom(65536)[0][:6] == b"MXTP02"
     assert proc.running()
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="SCHED_BATCH is Linux-only")
+def test_it_runs_below_the_service_s_priority(demo):
+    """It stands in for a rig on another machine: niced (`DEMO_NICE`) and SCHED_BATCH, so
+    its wake-ups never preempt the control loop on a shared core."""
+    from cafe.service.demo_process import DEMO_NICE
+
+    proc, pose, _ = demo
+    assert asyncio.run(asyncio.wait_for(proc.wait_ready(), 60.0)) is True
+    pose.recvfrom(65536)  # its sending thread is the main thread: running by now
+    assert os.sched_getscheduler(proc.pid) == os.SCHED_BATCH
+    assert os.getpriority(os.PRIO_PROCESS, proc.pid) == min(
+        19, os.getpriority(os.PRIO_PROCESS, 0) + DEMO_NICE
+    )

@@ -453,7 +453,7 @@ class StreamConfig(Strict):
     """JPEG quality of the streamed images (simplejpeg)."""
     nice: Annotated[int, Field(ge=0, le=19)] = 10
     """The perception process lowers its own priority by this much and runs SCHED_BATCH
-    (the control loop wins; `cafe.perception.priority`)."""
+    (the control loop wins; `cafe.priority`)."""
     source: Literal["mujoco"] = "mujoco"
     """Where the camera images come from (`cafe.perception.sources`)."""
     stale_after: PosFloat = 1.0

@@ -3,7 +3,7 @@
 import os
 import sys
 
-from cafe.perception.priority import lower_priority  # light: imports only `os`
+from cafe.priority import lower_priority  # light: imports only `os`
 
 if "--nice" in sys.argv:  # as early as possible: imports and model building are CPU work
     lower_priority(int(sys.argv[sys.argv.index("--nice") + 1]))

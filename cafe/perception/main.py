@@ -23,9 +23,9 @@ import sys
 from cafe.child_process import avoid_cpu, signal_ready
 from cafe.config import CafeConfig, load_config
 from cafe.errors import CafeError, ConfigError
-from cafe.perception.priority import lower_priority
 from cafe.perception.process import PerceptionProcess
 from cafe.perception.sources import CameraSource, MujocoRenderSource
+from cafe.priority import lower_priority
 
 
 def make_source(cfg: CafeConfig) -> CameraSource:

@@ -40,6 +40,7 @@ from scipy.spatial.transform import Rotation
 from cafe.child_process import avoid_cpu, signal_ready
 from cafe.io.controller import ControllerRaw, encode_controller
 from cafe.io.mvn import FOREARM, HAND, SEG_T8, UPPER_ARM, encode_mvn_pose, mvn_hand_orientation
+from cafe.priority import lower_priority
 
 PERIOD = 40.0
 """Length of the script before it repeats [s]."""
@@ -294,9 +295,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--parent-pid", type=int, default=None, help="exit when it exits")
     parser.add_argument("--avoid-cpu", type=int, default=None, help="keep off this CPU")
     parser.add_argument(
+        "--nice", type=int, default=0, help="run this much below the caller's priority [0-19]"
+    )
+    parser.add_argument(
         "--ready-fd", type=int, default=None, help="write one byte here once started up"
     )
     args = parser.parse_args(argv)
+    if args.nice:  # nice + SCHED_BATCH before the event loop exists (`cafe.priority`)
+        lower_priority(args.nice)
     avoid_cpu(args.avoid_cpu)
     try:
         import uvloop

@@ -8,8 +8,8 @@ late: in a 10-minute demo on the 2-core AMD VM, 18 482 of 122 883 late ticks wer
 demo operator's (`cafe.service.late_ticks`). A real operator sends from another machine;
 the demo now sends from another process, which the OS can run on the other core. Started
 like the perception process (before the loop thread gets real-time priority or a CPU, so
-it inherits neither; kept off `service.cpu`) and stopped in order with it
-(`cafe.child_process`).
+it inherits neither; kept off `service.cpu`; below the loop's priority: `DEMO_NICE`) and
+stopped in order with it (`cafe.child_process`).
 """
 
 from __future__ import annotations
@@ -18,6 +18,13 @@ import os
 import sys
 
 from cafe.child_process import ChildProcess
+
+DEMO_NICE = 10
+"""Niceness the demo operator gives itself when `cafe serve --demo` starts it (with
+SCHED_BATCH, `cafe.priority`). It stands in for a VR rig on another machine, so it must
+not compete with the control loop: building one MVN sample costs ~0.5-1 ms (23 segments,
+scipy rotations), ~6-12 % of a core at 60 + 50 Hz, and at nice 0 each of its wake-ups
+could preempt the loop's spin or tick on a shared core."""
 
 
 class DemoProcess(ChildProcess):
@@ -37,7 +44,7 @@ class DemoProcess(ChildProcess):
     def start(self) -> None:
         cmd = [sys.executable, "-m", "cafe.service.demo", "--host", self.host]
         cmd += ["--pose-port", str(self.pose_port), "--controller-port", str(self.controller_port)]
-        cmd += ["--parent-pid", str(os.getpid())]
+        cmd += ["--parent-pid", str(os.getpid()), "--nice", str(DEMO_NICE)]
         if self.avoid_cpu is not None:
             cmd += ["--avoid-cpu", str(self.avoid_cpu)]
         self.spawn(cmd)
