@@ -125,6 +125,34 @@ def test_off_changes_nothing():
     assert report.line().startswith("off")
 
 
+# The child asks `fifo_permitted` first (without trying), then the off-line, then tries.
+ASK_THEN_TRY = r"""
+import json
+from cafe.service.realtime import apply_realtime, fifo_permitted, set_fifo
+asked = fifo_permitted(40)
+line = apply_realtime(False, 40, None).line()
+print(json.dumps({"asked": asked, "line": line, "tried": set_fifo(40).status.name}))
+"""
+
+
+@pytest.mark.parametrize(
+    "preexec", [pytest.param(None, id="as-started"), pytest.param(_unprivileged, id="unprivileged")]
+)
+def test_off_line_says_whether_sched_fifo_would_be_granted(preexec):
+    res = subprocess.run(
+        [sys.executable, "-c", ASK_THEN_TRY],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        preexec_fn=preexec,
+    )
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert out["asked"] == (out["tried"] == "APPLIED"), out  # the answer matches the kernel's
+    assert out["line"].startswith("off (service.realtime: false") and "\n" not in out["line"]
+    assert ("service.realtime: true keeps" in out["line"]) == out["asked"], out
+
+
 def test_cpu_outside_affinity():
     bad = max(os.sched_getaffinity(0)) + 1000
     with pytest.raises(ConfigError, match=rf"service.cpu: .* got {bad}"):

@@ -15,7 +15,12 @@ never raised:
 - pinning the calling thread to one CPU (`sched_setaffinity`).
 
 `apply_realtime` runs them once at start-up and returns a `RealtimeReport`; the shell
-prints `report.line()`. Nothing here keeps state.
+prints `report.line()`. With `service.realtime: false` the line says whether SCHED_FIFO
+would have been granted (`fifo_permitted`, asked without trying): on a robot PC set up for
+it, the one setting that keeps the kernel's own periodic work off the loop is then a
+config change away (a 10-minute `cafe serve --demo` on the 2-core Zen 5 VM: 22 missed
+ticks without it, 0 with it; docs/benchmarks.md, "thirteenth pass"). Nothing here keeps
+state.
 """
 
 from __future__ import annotations
@@ -29,6 +34,13 @@ import resource
 from dataclasses import dataclass
 
 from cafe.errors import ConfigError
+
+CAP_IPC_LOCK, CAP_SYS_NICE = 14, 23
+"""Linux capability bits (linux/capability.h)."""
+
+
+PERMITTED_HERE = "permitted here"
+"""`RtOutcome.detail` of a scheduler left off by the config that would have been granted."""
 
 
 class RtStatus(enum.Enum):
@@ -73,6 +85,11 @@ class RealtimeReport:
         """One line for the start-up banner: what took effect, what did not and why."""
         items = self._items()
         if all(out.status is RtStatus.OFF for _, out in items):
+            if self.scheduler.detail == PERMITTED_HERE:
+                return (
+                    "off (service.realtime: false, service.cpu: null; SCHED_FIFO is permitted "
+                    "here: service.realtime: true keeps the kernel's own work off the loop)"
+                )
             return "off (service.realtime: false, service.cpu: null)"
         parts = "; ".join(out.text(name) for name, out in items)
         refused = any(out.status not in (RtStatus.APPLIED, RtStatus.OFF) for _, out in items)
@@ -112,6 +129,15 @@ def set_fifo(priority: int) -> RtOutcome:
     return RtOutcome(RtStatus.APPLIED, f"priority {priority}")
 
 
+def fifo_permitted(priority: int) -> bool:
+    """Whether `set_fifo(priority)` would be granted, asked without trying: CAP_SYS_NICE
+    or an rtprio limit of at least `priority` (Linux)."""
+    if not hasattr(os, "SCHED_FIFO") or platform.system() != "Linux":
+        return False
+    limit = resource.getrlimit(resource.RLIMIT_RTPRIO)[0]
+    return _has_cap(CAP_SYS_NICE) or limit == resource.RLIM_INFINITY or limit >= priority
+
+
 # ----------------------------------------------------------------------------- memory
 def _mcl_flags() -> tuple[int, int]:
     """(MCL_CURRENT, MCL_FUTURE) of this Linux architecture (asm/mman.h)."""
@@ -121,12 +147,13 @@ def _mcl_flags() -> tuple[int, int]:
     return 1, 2
 
 
-def _has_cap_ipc_lock() -> bool:
+def _has_cap(bit: int) -> bool:
+    """Whether the process's effective capabilities hold capability `bit`."""
     try:
         with open("/proc/self/status") as f:
             for line in f:
                 if line.startswith("CapEff:"):
-                    return bool(int(line.split()[1], 16) >> 14 & 1)  # CAP_IPC_LOCK = 14
+                    return bool(int(line.split()[1], 16) >> bit & 1)
     except (OSError, ValueError):
         pass
     return os.geteuid() == 0
@@ -150,7 +177,7 @@ def lock_memory() -> RtOutcome:
             RtStatus.UNSUPPORTED, f"mlockall used on Linux only, not {platform.system()}"
         )
     soft = resource.getrlimit(resource.RLIMIT_MEMLOCK)[0]
-    if soft != resource.RLIM_INFINITY and not _has_cap_ipc_lock():
+    if soft != resource.RLIM_INFINITY and not _has_cap(CAP_IPC_LOCK):
         return RtOutcome(
             RtStatus.NOT_PERMITTED,
             f"RLIMIT_MEMLOCK is {soft // 1024} KiB: needs CAP_IPC_LOCK or "
@@ -227,5 +254,6 @@ def apply_realtime(realtime: bool, rt_priority: int, cpu: int | None) -> Realtim
     if realtime:
         scheduler, memory = set_fifo(rt_priority), lock_memory()
     else:
-        scheduler = memory = RtOutcome(RtStatus.OFF)
+        memory = RtOutcome(RtStatus.OFF)
+        scheduler = RtOutcome(RtStatus.OFF, PERMITTED_HERE if fifo_permitted(rt_priority) else "")
     return RealtimeReport(scheduler=scheduler, memory_lock=memory, cpu_pin=pin_cpu(cpu))
