@@ -17,9 +17,15 @@ import yaml
 from cafe.config import DEFAULT_CONFIG
 from cafe.errors import ConfigError
 from cafe.robot import native_physics
-from cafe.service.realtime import RtStatus, apply_realtime, pin_cpu, validate_cpu
+from cafe.service.realtime import (
+    CAP_IPC_LOCK,
+    CAP_SYS_NICE,
+    RtStatus,
+    apply_realtime,
+    pin_cpu,
+    validate_cpu,
+)
 
-CAP_IPC_LOCK, CAP_SYS_NICE = 14, 23
 PR_CAPBSET_DROP = 24
 
 # The child applies the measures, then reports what the kernel says about itself and about
@@ -51,9 +57,10 @@ print(json.dumps({
 """
 
 
-def _child(cpu, preexec=None) -> dict:
+def _run_child(code: str, *args: str, preexec=None) -> dict:
+    """Run `code` in a fresh interpreter (`preexec` before its exec); its JSON answer."""
     res = subprocess.run(
-        [sys.executable, "-c", CHILD, json.dumps(cpu)],
+        [sys.executable, "-c", code, *args],
         capture_output=True,
         text=True,
         timeout=120,
@@ -61,6 +68,10 @@ def _child(cpu, preexec=None) -> dict:
     )
     assert res.returncode == 0, res.stderr
     return json.loads(res.stdout)
+
+
+def _child(cpu, preexec=None) -> dict:
+    return _run_child(CHILD, json.dumps(cpu), preexec=preexec)
 
 
 def _check_consistent(out: dict, cpu: int) -> None:
@@ -139,15 +150,7 @@ print(json.dumps({"asked": asked, "line": line, "tried": set_fifo(40).status.nam
     "preexec", [pytest.param(None, id="as-started"), pytest.param(_unprivileged, id="unprivileged")]
 )
 def test_off_line_says_whether_sched_fifo_would_be_granted(preexec):
-    res = subprocess.run(
-        [sys.executable, "-c", ASK_THEN_TRY],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        preexec_fn=preexec,
-    )
-    assert res.returncode == 0, res.stderr
-    out = json.loads(res.stdout)
+    out = _run_child(ASK_THEN_TRY, preexec=preexec)
     assert out["asked"] == (out["tried"] == "APPLIED"), out  # the answer matches the kernel's
     assert out["line"].startswith("off (service.realtime: false") and "\n" not in out["line"]
     assert ("service.realtime: true keeps" in out["line"]) == out["asked"], out
