@@ -206,6 +206,20 @@ def test_counts_missed_deadlines_and_culprits_and_reports_them():
     assert log.total() == 0 and log.line() == "0 ticks more than 100 us late"
 
 
+def test_deadlines_missed_before_the_first_tick_are_counted_apart():
+    """Nothing ran before the first tick to blame, but its missed deadlines still count: the
+    exit line accounts for every missed tick the status line shows."""
+    th = Thread()
+    log = th.log()
+    assert log.tick_start(D, D + 7 * MS, 3) is None  # the first tick, 3 periods late
+    log.tick_end(D + 7.2 * MS)
+    assert log.missed_at_start == 3 and log.total() == 0
+    assert log.line() == "0 ticks more than 100 us late, 3 missed — 3 missed before the first tick"
+    assert describe(log.as_dict()) == log.line()
+    log.reset()
+    assert log.missed_at_start == 0
+
+
 @pytest.mark.parametrize(
     ("tick_ms", "cause", "carried"),
     [(1.5, LateCause.LOOP_WORK, True), (2.5, LateCause.OVERRUN, False)],
@@ -275,9 +289,17 @@ async def test_a_long_tick_is_its_own_fault_and_every_missed_tick_is_attributed(
     late = stats.late
     blamed = [r for r in late.records if r.culprit == "previous tick" and r.missed >= 4]
     assert blamed, list(late.records)
-    assert blamed[0].cause is cause, blamed[0]
-    # Every missed deadline belongs to a late tick that was attributed.
-    assert sum(late.missed.values()) == stats.missed_ticks
+    rec = blamed[0]
+    if stall == "sleep" and rec.involuntary:
+        # On a busy machine the woken thread can also be preempted inside that tick; an
+        # involuntary switch then names it (`_off_cause`: the counters cannot tell which
+        # switch took the time). Seen once in a full run beside another test process.
+        assert rec.voluntary >= 1 and rec.cause is LateCause.PREEMPTED, rec
+    else:
+        assert rec.cause is cause, rec
+    # Every missed deadline belongs to a late tick that was attributed, or came before the
+    # first tick (a busy machine can take the task's first periods).
+    assert sum(late.missed.values()) + late.missed_at_start == stats.missed_ticks
 
 
 BURN_S = 0.02

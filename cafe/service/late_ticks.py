@@ -149,6 +149,9 @@ class LateTickLog:
         deadline: `OVERRUN` always, the off-CPU causes where it waited or was switched out)."""
         self.carried = {c: 0 for c in LateCause}
         """Of `late`, those late only because the previous tick started late (`carried`)."""
+        self.missed_at_start = 0
+        """Deadlines missed before the first tick: nothing ran before it to blame (a
+        start-up that took the loop's first periods, e.g. on a busy machine)."""
         self._prev: LateTick | None = None
         self._start = 0.0
         self._start_cpu = 0.0
@@ -183,8 +186,11 @@ class LateTickLog:
         """A tick due at `deadline` starts at `start` [s], `missed` deadlines skipped:
         attributed (and returned) if it is more than `threshold` late."""
         rec = None
-        if start - deadline > self.threshold and self._end is not None:
-            rec = self._record(deadline, start, missed)
+        if start - deadline > self.threshold:
+            if self._end is not None:
+                rec = self._record(deadline, start, missed)
+            else:  # the first tick: no interval before it to attribute
+                self.missed_at_start += missed
         self._prev = rec
         self._start = start
         self._start_cpu = self._cpu()
@@ -301,6 +307,7 @@ class LateTickLog:
         self.in_tick = {c: 0 for c in LateCause}
         self.carried = {c: 0 for c in LateCause}
         self.culprits.clear()
+        self.missed_at_start = 0
 
     def total(self) -> int:
         return sum(self.late.values())
@@ -314,6 +321,7 @@ class LateTickLog:
             "in_previous_tick": {c.value: n for c, n in self.in_tick.items()},
             "carried": {c.value: n for c, n in self.carried.items()},
             "loop_work_culprits": dict(self.culprits.most_common()),
+            "missed_at_start": self.missed_at_start,
         }
 
     def line(self) -> str:
@@ -342,6 +350,9 @@ def describe(counts: dict) -> str:
         if cause == LateCause.LOOP_WORK.value and culprits:
             part += ": " + ", ".join(f"{k} {v}" for k, v in list(culprits.items())[:4])
         parts.append(part)
+    at_start = counts.get("missed_at_start", 0)
+    if at_start:
+        parts.append(f"{at_start} missed before the first tick")
     if not parts:
         return head
-    return f"{head}, {sum(missed.values())} missed — " + "; ".join(parts)
+    return f"{head}, {sum(missed.values()) + at_start} missed — " + "; ".join(parts)
