@@ -5,6 +5,7 @@
     python bench/targets.py --runs loop,khz                   # some of the runs
     python bench/targets.py --duration 20 --demo-duration 60  # shorter: a smoke run only
     python bench/targets.py --probe-ticks 0                   # without the speed probes
+    python bench/targets.py --runs demo,demo_rt               # the demo without and with SCHED_FIFO
 
 The runs (each in its own process, in this order; nothing else should run meanwhile):
 
@@ -16,6 +17,11 @@ The runs (each in its own process, in this order; nothing else should run meanwh
     load_rt  bench/loop.py --duration 60 --load 1 --realtime   missed ≤ 0.1 %
     load     bench/loop.py --duration 60 --load 1          reported (realtime off)
     khz      bench/loop.py --duration 60 --rate-hz 1000    missed ≤ 0.1 %, lateness p99 ≤ 50 µs
+
+and, only when asked for (`--runs`, 10 more minutes; not one of the issue's targets):
+
+    demo_rt  cafe serve --demo --duration 600 with the     reported
+             shipped config's service.realtime: true
 
 One row per target: the measured value, the limit, met or NOT met, and the host's steal
 over that run (`bench/_host.py`: on a VM, the share of the run's time the hypervisor gave
@@ -47,6 +53,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import _host  # bench/ is the script's folder
+import yaml
 from _serve_harness import machine, write_report
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,6 +64,9 @@ DEMO_S = 600.0
 """The issue's `cafe serve --demo` run [s]."""
 
 RUNS = ("loop", "demo", "load_rt", "load", "khz")
+"""The issue's runs: the default `--runs`."""
+EXTRA_RUNS = ("demo_rt",)
+"""Runs made only when `--runs` names them."""
 
 PROBE_TICKS = 1000
 """Measured ticks of each speed probe (`bench/solver.py --ticks`)."""
@@ -151,14 +161,19 @@ def judge_loop(name: str, result: dict, full_length: bool) -> list[Row]:
 
 _STATUS = re.compile(r"^\[cafe\] t=\s*([\d.]+)s rate=\s*([\d.]+)Hz .*?missed=(\d+) fallbacks=(\d+)")
 _LATE = re.compile(r"^cafe: (\d+) ticks more than \d+ us late(?:, (\d+) missed)?")
+_REALTIME = re.compile(r"^\s+realtime\s+(.+)$")
 
 
 def parse_serve(text: str) -> dict:
     """What `cafe serve --demo` printed: its last status line (time, rate, missed ticks,
-    QP fallbacks) and its exit line on late ticks. Raises ValueError naming what is
+    QP fallbacks), its exit line on late ticks and its banner's `realtime` line (what took
+    effect; None if absent). Raises ValueError naming what is
     missing (a crashed or interrupted run)."""
-    status = late = None
+    status = late = realtime = None
     for line in text.splitlines():
+        m = _REALTIME.match(line)
+        if m and realtime is None:
+            realtime = m.group(1).strip()
         m = _STATUS.match(line)
         if m:
             status = m
@@ -177,15 +192,34 @@ def parse_serve(text: str) -> dict:
         "late_ticks": int(late.group(1)),
         "late_missed": int(late.group(2) or 0),
         "stopped_cleanly": "cafe: stopped (arms held)" in text,
+        "realtime": realtime,
     }
 
 
-def judge_demo(result: dict, steal: float | None, full_length: bool) -> list[Row]:
+def judge_demo(
+    result: dict, steal: float | None, full_length: bool, name: str = "demo"
+) -> list[Row]:
+    """The demo's target (`demo`: 0 missed ticks), or the realtime demo's count (`demo_rt`:
+    reported only, the issue sets no target for it)."""
     missed = result.get("missed_ticks")
-    return [
-        Row("demo", "missed ticks, cafe serve --demo", None if missed is None else float(missed),
-            0, "ticks", steal, full_length),
-    ]  # fmt: skip
+    measured = None if missed is None else float(missed)
+    if name == "demo_rt":
+        target, limit = "missed ticks, cafe serve --demo, realtime", None
+    else:
+        target, limit = "missed ticks, cafe serve --demo", 0
+    return [Row(name, target, measured, limit, "ticks", steal, full_length)]
+
+
+def realtime_config(folder: Path) -> Path:
+    """The shipped config with `service.realtime: true`, written into `folder` (the shipped
+    file names no relative path, so it loads the same from there)."""
+    from cafe.config import DEFAULT_CONFIG
+
+    data = yaml.safe_load(DEFAULT_CONFIG.read_text())
+    data.setdefault("service", {})["realtime"] = True
+    path = folder / "realtime.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
 
 
 def _run(cmd: list[str], timeout: float) -> subprocess.CompletedProcess:
@@ -205,11 +239,14 @@ def run_loop(name: str, duration: float) -> dict:
         return json.loads(out.read_text())
 
 
-def run_demo(duration: float) -> tuple[dict, float | None]:
+def run_demo(duration: float, realtime: bool = False) -> tuple[dict, float | None]:
     cmd = [sys.executable, "-m", "cafe", "serve", "--demo", "--duration", f"{duration:g}"]
-    before = _host.cpu_times()
-    proc = _run(cmd, timeout=duration + 240)
-    share = _host.host_share(before, _host.cpu_times())
+    with tempfile.TemporaryDirectory() as tmp:
+        if realtime:
+            cmd += ["--config", str(realtime_config(Path(tmp)))]
+        before = _host.cpu_times()
+        proc = _run(cmd, timeout=duration + 240)
+        share = _host.host_share(before, _host.cpu_times())
     result = parse_serve(proc.stdout)
     result["returncode"] = proc.returncode
     steal = None if share is None else share["all"]["steal"]
@@ -292,9 +329,9 @@ def main() -> int:
     ap.add_argument("--json", default=None, help="also write the results here")
     args = ap.parse_args()
     runs = [r.strip() for r in args.runs.split(",") if r.strip()]
-    unknown = [r for r in runs if r not in RUNS]
+    unknown = [r for r in runs if r not in RUNS + EXTRA_RUNS]
     if unknown:
-        ap.error(f"--runs: unknown {unknown}; expected some of {', '.join(RUNS)}")
+        ap.error(f"--runs: unknown {unknown}; expected some of {', '.join(RUNS + EXTRA_RUNS)}")
 
     m = machine()
     print(f"cafe targets (issue 12) — {m['cpu']} ({m['cores']} cores); runs: {', '.join(runs)}")
@@ -316,15 +353,17 @@ def main() -> int:
     for name in runs:
         first = len(rows)
         # A run that fails is reported ("no value") and the others still run.
-        if name == "demo":
-            print(f"  demo: cafe serve --demo --duration {args.demo_duration:g} ...", flush=True)
+        if name in ("demo", "demo_rt"):
+            rt = name == "demo_rt"
+            print(f"  {name}: cafe serve --demo --duration {args.demo_duration:g}"
+                  f"{' (service.realtime: true)' if rt else ''} ...", flush=True)  # fmt: skip
             try:
-                result, steal = run_demo(args.demo_duration)
+                result, steal = run_demo(args.demo_duration, realtime=rt)
             except (ValueError, subprocess.TimeoutExpired) as exc:
-                print(f"  demo: no result: {exc}")
+                print(f"  {name}: no result: {exc}")
                 result, steal = {"error": str(exc)}, None
             results[name] = {**result, "steal": steal}
-            rows += judge_demo(result, steal, args.demo_duration >= DEMO_S)
+            rows += judge_demo(result, steal, args.demo_duration >= DEMO_S, name)
         else:
             print(f"  {name}: bench/loop.py {' '.join(loop_args(name, args.duration))} ...",
                   flush=True)  # fmt: skip

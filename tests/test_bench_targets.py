@@ -98,6 +98,7 @@ def test_unknown_run_is_refused():
 
 SERVE_OUTPUT = """\
 cafe serve: demo operator on 127.0.0.1
+  realtime        SCHED_FIFO on (priority 40); memory lock on (827 MiB locked); CPU pin off
 [cafe] t=   2.0s rate= 499.0Hz late_p99=  898us compute_p99=  832us missed=3 fallbacks=1 \
 pose ok/bad=120/0 ctrl ok/bad=100/0 L=idle(0mm) R=idle(0mm)
 [cafe] t= 600.6s rate= 499.5Hz late_p99=  898us compute_p99=  832us missed=9759 fallbacks=1717 \
@@ -118,6 +119,7 @@ def test_serve_output_last_status_and_late_line():
         "late_ticks": 43455,
         "late_missed": 9759,
         "stopped_cleanly": True,
+        "realtime": "SCHED_FIFO on (priority 40); memory lock on (827 MiB locked); CPU pin off",
     }
     (row,) = targets.judge_demo(got, 11.1, full_length=True)
     assert (row.measured, row.limit, row.verdict()) == (9759.0, 0, "NOT met")
@@ -131,6 +133,7 @@ def test_serve_output_without_late_ticks():
     )
     got = targets.parse_serve(text)
     assert (got["missed_ticks"], got["late_ticks"], got["late_missed"]) == (0, 0, 0)
+    assert got["realtime"] is None  # no banner line: said so, not guessed
     (row,) = targets.judge_demo(got, 0.5, full_length=True)
     assert row.verdict() == "met"
 
@@ -225,3 +228,24 @@ def test_a_run_with_several_targets_is_named_once():
     rows = [probed_row("loop", 101.0, 300.0), probed_row("loop", 101.0, 300.0)]
     rows.append(probed_row("khz", 300.0, 290.0))
     assert targets.speed_changes(rows) == ["loop (101→300 us)"]
+
+
+# ---------------------------------------------------------------- the demo with SCHED_FIFO
+def test_the_realtime_demo_is_reported_not_judged():
+    (row,) = targets.judge_demo({"missed_ticks": 3}, 0.1, full_length=True, name="demo_rt")
+    assert (row.run, row.limit, row.verdict()) == ("demo_rt", None, "reported")
+    assert row.target == "missed ticks, cafe serve --demo, realtime"
+
+
+def test_realtime_config_is_the_shipped_one_with_realtime_on(tmp_path):
+    from cafe.config import load_config
+
+    shipped = load_config().model_dump()
+    changed = load_config(targets.realtime_config(tmp_path)).model_dump()
+    assert (shipped["service"]["realtime"], changed["service"]["realtime"]) == (False, True)
+    changed["service"]["realtime"] = False
+    assert changed == shipped
+
+
+def test_realtime_demo_is_asked_for_by_name_only():
+    assert "demo_rt" not in targets.RUNS and "demo_rt" in targets.EXTRA_RUNS
