@@ -166,9 +166,9 @@ _REALTIME = re.compile(r"^\s+realtime\s+(.+)$")
 
 def parse_serve(text: str) -> dict:
     """What `cafe serve --demo` printed: its last status line (time, rate, missed ticks,
-    QP fallbacks), its exit line on late ticks and its banner's `realtime` line (what took
-    effect; None if absent). Raises ValueError naming what is
-    missing (a crashed or interrupted run)."""
+    QP fallbacks), its exit line on late ticks (the counts, and `late_line`: the whole line
+    with the causes) and its banner's `realtime` line (what took effect; None if absent).
+    Raises ValueError naming what is missing (a crashed or interrupted run)."""
     status = late = realtime = None
     for line in text.splitlines():
         m = _REALTIME.match(line)
@@ -193,6 +193,7 @@ def parse_serve(text: str) -> dict:
         "late_missed": int(late.group(2) or 0),
         "stopped_cleanly": "cafe: stopped (arms held)" in text,
         "realtime": realtime,
+        "late_line": late.string.strip(),
     }
 
 

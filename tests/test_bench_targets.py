@@ -120,6 +120,8 @@ def test_serve_output_last_status_and_late_line():
         "late_missed": 9759,
         "stopped_cleanly": True,
         "realtime": "SCHED_FIFO on (priority 40); memory lock on (827 MiB locked); CPU pin off",
+        "late_line": "cafe: 43455 ticks more than 100 us late, 9759 missed — overrun 13195 "
+        "(5258 missed); stolen 25865",
     }
     (row,) = targets.judge_demo(got, 11.1, full_length=True)
     assert (row.measured, row.limit, row.verdict()) == (9759.0, 0, "NOT met")

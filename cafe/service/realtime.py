@@ -18,9 +18,9 @@ never raised:
 prints `report.line()`. With `service.realtime: false` the line says whether SCHED_FIFO
 would have been granted (`fifo_permitted`, asked without trying): on a robot PC set up for
 it, the one setting that keeps the kernel's own periodic work off the loop is then a
-config change away (a 10-minute `cafe serve --demo` on the 2-core Zen 5 VM: 22 missed
-ticks without it, 0 with it; docs/benchmarks.md, "thirteenth pass"). Nothing here keeps
-state.
+config change away (docs/benchmarks.md, "thirteenth pass": on the 2-core Zen 5 VM it
+removed the `preempted` late ticks of a 10-minute `cafe serve --demo`). Nothing here
+keeps state.
 """
 
 from __future__ import annotations
