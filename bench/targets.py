@@ -229,15 +229,23 @@ def _run(cmd: list[str], timeout: float) -> subprocess.CompletedProcess:
     )
 
 
-def run_loop(name: str, duration: float) -> dict:
+def _run_json(script: list[str], timeout: float) -> dict:
+    """Run a bench script (`script`: its path and arguments) with `--json` into a temporary
+    file and return that document; RuntimeError (the command, its exit code and the last
+    lines it printed) where it failed or wrote none."""
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "loop.json"
-        cmd = [sys.executable, "bench/loop.py", *loop_args(name, duration), "--json", str(out)]
-        proc = _run(cmd, timeout=duration + 240)  # bench/loop.py reports its own steal
+        out = Path(tmp) / "result.json"
+        cmd = [sys.executable, *script, "--json", str(out)]
+        proc = _run(cmd, timeout=timeout)
         if proc.returncode != 0 or not out.is_file():
             tail = (proc.stdout + proc.stderr).strip().splitlines()[-5:]
             raise RuntimeError(f"{' '.join(cmd[1:])} failed (rc {proc.returncode}): {tail}")
         return json.loads(out.read_text())
+
+
+def run_loop(name: str, duration: float) -> dict:
+    # bench/loop.py reports its own steal
+    return _run_json(["bench/loop.py", *loop_args(name, duration)], timeout=duration + 240)
 
 
 def run_demo(duration: float, realtime: bool = False) -> tuple[dict, float | None]:
@@ -269,18 +277,11 @@ def probe_result(doc: dict) -> dict:
 def run_probe(ticks: int, warmup: int = 200) -> dict:
     """One speed probe (`bench/solver.py --ticks N --warmup W --no-gil`); on a failure the
     result says why (`error`) and has no value."""
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "probe.json"
-        cmd = [sys.executable, "bench/solver.py", "--ticks", str(ticks), "--warmup", str(warmup)]
-        cmd += ["--no-gil", "--json", str(out)]
-        try:
-            proc = _run(cmd, timeout=120 + ticks * 0.01)
-        except subprocess.TimeoutExpired as exc:
-            return {"both_arms_p50_us": None, "error": str(exc)}
-        if proc.returncode != 0 or not out.is_file():
-            tail = (proc.stdout + proc.stderr).strip().splitlines()[-3:]
-            return {"both_arms_p50_us": None, "error": f"rc {proc.returncode}: {tail}"}
-        return probe_result(json.loads(out.read_text()))
+    script = ["bench/solver.py", "--ticks", str(ticks), "--warmup", str(warmup), "--no-gil"]
+    try:
+        return probe_result(_run_json(script, timeout=120 + ticks * 0.01))
+    except (RuntimeError, subprocess.TimeoutExpired) as exc:
+        return {"both_arms_p50_us": None, "error": str(exc)}
 
 
 def speed_changes(rows: list[Row], factor: float = PROBE_CHANGE) -> list[str]:
