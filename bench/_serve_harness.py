@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import socket
 import subprocess
 import sys
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from _host import cpu_name  # bench/ is the script's folder
+from _host import conntrack_buckets, cpu_name  # bench/ is the script's folder
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -49,11 +50,15 @@ def percentiles(values, ps=(50, 95, 99)) -> dict[str, float]:
 
 def machine() -> dict:
     """The machine a benchmark ran on: the CPU as `_host.cpu_name` names it (model name,
-    family/model/stepping, AMD generation, VM), cores, Python, load at the start."""
+    family/model/stepping, AMD generation, VM), cores, Python, the kernel, the size of its
+    connection-tracking table (`_host.conntrack_buckets`: its periodic scan preempts a
+    normal-priority loop), load at the start."""
     return {
         "cpu": cpu_name(),
         "cores": os.cpu_count(),
         "python": sys.version.split()[0],
+        "kernel": platform.release(),
+        "conntrack_buckets": conntrack_buckets(),
         "loadavg_at_start": os.getloadavg(),
     }
 

@@ -336,7 +336,10 @@ def main() -> int:
         ap.error(f"--runs: unknown {unknown}; expected some of {', '.join(RUNS + EXTRA_RUNS)}")
 
     m = machine()
-    print(f"cafe targets (issue 12) — {m['cpu']} ({m['cores']} cores); runs: {', '.join(runs)}")
+    print(
+        f"cafe targets (issue 12) — {m['cpu']} ({m['cores']} cores; Linux {m['kernel']}, "
+        f"conntrack buckets {m['conntrack_buckets']}); runs: {', '.join(runs)}"
+    )
     rows: list[Row] = []
     results: dict[str, dict] = {}
     probes: list[dict] = []
