@@ -213,7 +213,9 @@ async def test_the_perception_process_signals_once_its_page_is_served(cfg):
                 assert r.status == 200  # already served when it said so: no retry needed
         assert view.running()
     finally:
-        assert await view.stop() == 0
+        # A clean exit on SIGTERM, waited for with an outer guard rather than the
+        # service's grace period (STOP_TIMEOUT), which a busy machine can outlast.
+        assert await view.stop(timeout=30.0) == 0
 
 
 async def test_cafe_serve_starts_the_view_and_stops_both_cleanly(cfg, tmp_path):

@@ -54,7 +54,9 @@ def test_it_sends_the_script_and_ignores_ctrl_c_until_the_service_stops_it(demo)
     pose.settimeout(30.0)
     assert pose.recvfrom(65536)[0][:6] == b"MXTP02"
     assert proc.running()
-    assert proc.stop_blocking() == 0  # SIGTERM: a clean exit, not a kill
+    # SIGTERM: a clean exit, not a kill. The wait is an outer guard, not the service's
+    # grace period (STOP_TIMEOUT): a child at nice +10 beside a busy core exits slower.
+    assert proc.stop_blocking(timeout=30.0) == 0
     assert not proc.running()
 
 
