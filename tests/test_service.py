@@ -341,7 +341,7 @@ def test_sigint_exits_zero(svc_cfg, tmp_path):
 
 async def test_first_signal_restores_the_default_action(svc_cfg):
     """After the first SIGINT/SIGTERM the kernel's default action is back, so a second one
-    ends the process at once, whatever the event loop is doing (no merge in user space)."""
+    ends the process at once, whatever the event loop is doing."""
     from cafe.service.service import Service
 
     service = Service(svc_cfg, print_status=False)
@@ -353,6 +353,34 @@ async def test_first_signal_restores_the_default_action(svc_cfg):
         assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
     finally:
         for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
+async def test_a_signal_sent_twice_at_once_is_one_stop_request(svc_cfg, monkeypatch):
+    """coreutils `timeout` signals the process and then its process group: both copies are
+    queued before the loop handles the first. They are one request (ordered shutdown, exit
+    code 0), not a second Ctrl-C that forces the exit and skips holding the arms."""
+    from cafe.service.service import Service
+
+    forced: list[int] = []
+    monkeypatch.setattr(os, "_exit", forced.append)
+    service = Service(svc_cfg, print_status=False)
+    loop = asyncio.get_running_loop()
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    service.install_signal_handlers()
+    try:
+        # Both signals are raised in this one callback, so the loop cannot handle the first
+        # before the second is queued (raise() delivers to this thread before it returns).
+        loop.call_soon(lambda: [signal.raise_signal(signal.SIGTERM) for _ in range(2)])
+        await asyncio.wait_for(service.stop_requested.wait(), timeout=30)
+        for _ in range(10):  # let the loop run the second queued handler too
+            await asyncio.sleep(0)
+        assert service._signals == 2
+        assert forced == []
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+    finally:
+        for sig, handler in saved.items():
+            loop.remove_signal_handler(sig)
             signal.signal(sig, handler)
 
 

@@ -18,7 +18,6 @@ import asyncio
 import functools
 import gc
 import math
-import os
 import signal
 import sys
 import time
@@ -222,10 +221,15 @@ class Service:
             loop.add_signal_handler(sig, self._on_signal, sig)
 
     def _on_signal(self, sig: int) -> None:
+        """A stop request: the first call starts the ordered shutdown; later calls are
+        signals that had arrived before the loop handled the first one, so the same request."""
         self._signals += 1
         if self._signals > 1:
-            # Two signals handled before the default action was back: out now.
-            os._exit(128 + sig)
+            # Queued before the default action was back: coreutils `timeout` (and any
+            # supervisor that signals the process and then its group) sends the same signal
+            # twice within microseconds. Only a signal after this point is a second request,
+            # and the kernel's default action ends the process for it.
+            return
         # From now on the kernel's default action handles SIGINT/SIGTERM: a second
         # Ctrl-C ends the process even if the loop is busy or stuck in the shutdown.
         for other in (signal.SIGINT, signal.SIGTERM):
