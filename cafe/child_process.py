@@ -97,12 +97,23 @@ class ChildProcess:
     def pid(self) -> int | None:
         return None if self.proc is None else self.proc.pid
 
-    def spawn(self, cmd: list[str], env: dict[str, str] | None = None) -> None:
-        """Start `cmd` (a child that takes `--ready-fd N`, see `signal_ready`)."""
+    def spawn(
+        self, cmd: list[str], env: dict[str, str] | None = None, stdin: bytes | None = None
+    ) -> None:
+        """Start `cmd` (a child that takes `--ready-fd N`, see `signal_ready`); `stdin`:
+        what the child reads on its standard input, then end of file (None: nothing).
+
+        `stdin` goes through a pipe, not a file, so nothing is left behind whichever way the
+        service ends. It is written here, at once: a few kB fit in the pipe's buffer
+        (64 KiB on Linux); more waits here until the child has read it. A child that has
+        exited already just does not read it."""
         r, w = os.pipe()
         try:
             self.proc = subprocess.Popen(
-                [*cmd, "--ready-fd", str(w)], stdin=subprocess.DEVNULL, env=env, pass_fds=(w,)
+                [*cmd, "--ready-fd", str(w)],
+                stdin=subprocess.DEVNULL if stdin is None else subprocess.PIPE,
+                env=env,
+                pass_fds=(w,),
             )
         except BaseException:
             os.close(r)
@@ -110,6 +121,12 @@ class ChildProcess:
         finally:
             os.close(w)  # the child holds it now: its exit closes the pipe
         self._ready_r = r
+        if stdin is not None:
+            try:
+                self.proc.stdin.write(stdin)
+                self.proc.stdin.close()
+            except OSError:  # BrokenPipeError: the child is gone; wait_ready will say so
+                pass
 
     async def wait_ready(self) -> bool:
         """Until the child signals its start-up (True) or exits without doing so (False)."""
@@ -156,9 +173,6 @@ class ChildProcess:
         finally:
             self.terminate()
 
-    def cleanup(self) -> None:
-        """What a subclass removes once the child has exited (e.g. a temporary file)."""
-
     def stop_blocking(self, timeout: float = STOP_TIMEOUT) -> int | None:
         """SIGTERM, wait up to `timeout` [s], then SIGKILL; returns the exit code."""
         p = self.proc
@@ -175,7 +189,6 @@ class ChildProcess:
             return p.returncode
         finally:
             self._close_ready()
-            self.cleanup()
 
     async def stop(self, timeout: float = STOP_TIMEOUT) -> int | None:
         """`stop_blocking` without blocking the event loop."""

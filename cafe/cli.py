@@ -21,6 +21,7 @@ from cafe.errors import CafeError, ConfigError
 from cafe.robot.frames import derive
 
 EXIT_CONFIG = 2
+_CONFIG_HELP = "YAML config (default: configs/curi_sim.yaml; -: read it from standard input)"
 _OPERATOR_HELP = "operator profile from `cafe calibrate` (replaces the config's operator)"
 
 
@@ -127,9 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     serve = sub.add_parser("serve", help="run the teleoperation service")
-    serve.add_argument(
-        "--config", default=None, help="YAML config (default: configs/curi_sim.yaml)"
-    )
+    serve.add_argument("--config", default=None, help=_CONFIG_HELP)
     serve.add_argument("--demo", action="store_true", help="run the built-in scripted operator")
     serve.add_argument("--viewer", action="store_true", help="open the MuJoCo passive viewer")
     serve.add_argument(  # issue #14
@@ -154,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     cal = sub.add_parser(
         "calibrate", help="measure the operator's arm length and shoulder distance from MVN"
     )
-    cal.add_argument("--config", default=None, help="YAML config (default: configs/curi_sim.yaml)")
+    cal.add_argument("--config", default=None, help=_CONFIG_HELP)
     cal.add_argument("--operator", default=None, help="profile to compare the new scale with")
     cal.add_argument(
         "--seconds", type=float, default=3.0, help="still window, in MVN time [s] (default 3)"
@@ -174,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     config = sub.add_parser("config", help="configuration tools")
     config_sub = config.add_subparsers(dest="config_command", required=True)
     show = config_sub.add_parser("show", help="print the resolved config and derived values")
-    show.add_argument("--config", default=None, help="YAML config (default: configs/curi_sim.yaml)")
+    show.add_argument("--config", default=None, help=_CONFIG_HELP)
     show.add_argument("--operator", default=None, help=_OPERATOR_HELP)
     show.add_argument("--json", action="store_true", help="print JSON instead of YAML")
     show.set_defaults(func=_cmd_config_show)

@@ -52,12 +52,13 @@ def write_config(cfg, path, **sections) -> str:
 class Served:
     """`cafe serve` as a subprocess, exactly as a user runs it; stdout is collected."""
 
-    def __init__(self, config: str, *args: str) -> None:
-        """`args`: more `cafe serve` arguments (`--demo`, `--record DIR`, ...)."""
+    def __init__(self, config: str, *args: str, env: dict[str, str] | None = None) -> None:
+        """`args`: more `cafe serve` arguments (`--demo`, `--record DIR`, ...); `env`: more
+        environment variables."""
         # -X faulthandler: a SIGABRT on a hung stop prints every thread's stack.
         cmd = [sys.executable, "-X", "faulthandler", "-m", "cafe.cli", "serve", "--config", config]
         cmd += args
-        env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+        env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"), **(env or {}))
         self.proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
         )

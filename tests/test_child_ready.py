@@ -27,17 +27,17 @@ EXITS = "raise SystemExit(3)"
 class Script(ChildProcess):
     name = "a test child"
 
-    def __init__(self, code: str) -> None:
+    def __init__(self, code: str, stdin: bytes | None = None) -> None:
         super().__init__()
-        self.spawn([sys.executable, "-c", code])
+        self.spawn([sys.executable, "-c", code], stdin=stdin)
 
 
 @pytest.fixture
 def children():
     made: list[ChildProcess] = []
 
-    def make(code: str) -> Script:
-        made.append(Script(code))
+    def make(code: str, stdin: bytes | None = None) -> Script:
+        made.append(Script(code, stdin))
         return made[-1]
 
     yield make
@@ -55,6 +55,28 @@ async def test_a_child_that_exits_before_signalling_is_not_ready(children):
     child = children(EXITS)
     assert await child.wait_ready() is False
     assert child.proc.wait(timeout=30) == 3
+
+
+# Exits 0 when its standard input was exactly 1 MB of b"c", then end of file.
+READS_STDIN = """
+import sys
+raise SystemExit(0 if sys.stdin.buffer.read() == b"c" * 1_000_000 else 1)
+"""
+
+
+@pytest.mark.parametrize(
+    ("code", "expected"),
+    [
+        # 1 MB: more than a pipe's buffer, so the write waits for the child to read it.
+        pytest.param(READS_STDIN, 0, id="read-whole-then-eof"),
+        # The write meets a closed pipe (EPIPE): not an error of spawn's.
+        pytest.param(EXITS, 3, id="exits-without-reading"),
+    ],
+)
+async def test_a_child_gets_its_stdin_through_a_pipe(children, code, expected):
+    child = children(code, stdin=b"c" * 1_000_000)
+    assert await child.wait_ready() is False  # these two never signal
+    assert child.proc.wait(timeout=30) == expected
 
 
 async def test_the_wait_names_the_children_still_starting_up(children):

@@ -1,5 +1,6 @@
 """Config loading, derived values and the `cafe config show` command."""
 
+import io
 import json
 import subprocess
 import sys
@@ -234,3 +235,46 @@ def test_not_utf8_is_one_line(tmp_path):
     path.write_bytes(b"robot:\n  name: caf\xe9\n")
     with pytest.raises(ConfigError, match=r"not a UTF-8 text file \(byte 0xe9 at offset 18\)"):
         load_config(path)
+
+
+def _stdin(monkeypatch, data: bytes) -> None:
+    monkeypatch.setattr(sys, "stdin", io.TextIOWrapper(io.BytesIO(data)))
+
+
+def test_config_read_from_standard_input_is_the_same_config(cfg, monkeypatch):
+    """`--config -`: how `cafe serve` hands its exact config to the perception process."""
+    _stdin(monkeypatch, json.dumps(cfg.model_dump(mode="json")).encode())
+    assert load_config("-") == cfg
+
+
+@pytest.mark.parametrize(
+    ("data", "needle"),
+    [
+        pytest.param(b"robot:\n  arms: [1, 2\n", "in <stdin>: line 3", id="invalid-yaml"),
+        pytest.param(b"", "in <stdin>: the top level must be a mapping", id="empty"),
+        pytest.param(b"robot: caf\xe9\n", "in <stdin>: not a UTF-8 text file", id="not-utf8"),
+    ],
+)
+def test_a_bad_config_on_standard_input_is_one_line_naming_it(monkeypatch, data, needle):
+    _stdin(monkeypatch, data)
+    with pytest.raises(ConfigError) as info:
+        load_config("-")
+    assert needle in str(info.value) and "\n" not in str(info.value)
+
+
+def test_no_standard_input_at_all_is_a_config_error(monkeypatch):
+    monkeypatch.setattr(sys, "stdin", None)  # as Python sets it when fd 0 is closed
+    with pytest.raises(ConfigError, match="cannot read <stdin>"):
+        load_config("-")
+
+
+def test_config_show_reads_standard_input(derived):
+    res = subprocess.run(
+        [sys.executable, "-m", "cafe.cli", "config", "show", "--json", "--config", "-"],
+        input=DEFAULT_CONFIG.read_text(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 0, res.stderr
+    assert json.loads(res.stdout)["derived"]["d_C"] == pytest.approx(derived.d_C, abs=1e-6)

@@ -253,3 +253,48 @@ async def test_cafe_serve_starts_the_view_and_stops_both_cleanly(cfg, tmp_path):
             raise AssertionError("the perception process outlived the service")
     finally:
         served.stop()
+
+
+def _exited(pid: int) -> bool:
+    """Whether process `pid` is gone or a zombie (an orphan's reaper may be slow or absent)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rpartition(")")[2].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+async def test_a_killed_service_leaves_no_file_and_its_view_exits_by_itself(cfg, tmp_path):
+    """SIGKILL gives the service no shutdown at all (as does a second Ctrl-C): the
+    perception process sees its parent gone and exits (`--parent-pid`), and nothing is left
+    in the temporary directory: the config reached the child through a pipe (a temporary
+    file used to stay behind, one per killed service)."""
+    import os
+    import signal
+
+    from tests.perception_helpers import Served, write_config
+
+    gl_or_skip()
+    config = write_config(cfg, tmp_path / "serve.yaml")
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    served = Served(config, env={"TMPDIR": str(tmp)})
+    pid = None
+    try:
+        pid = int(
+            served.wait_line(r"operator view\s+\S+\s+\(perception process, pid (\d+)").group(1)
+        )
+        served.wait_line(r"cafe view: http://")
+        os.kill(served.proc.pid, signal.SIGKILL)
+        assert served.proc.wait(30) == -signal.SIGKILL
+        for _ in range(300):  # it checks every 0.1 s; 30 s is only a guard
+            if _exited(pid):
+                break
+            await asyncio.sleep(0.1)
+        else:
+            raise AssertionError("the perception process outlived the killed service")
+        assert sorted(p.name for p in tmp.iterdir()) == []
+    finally:
+        served.stop()
+        if pid is not None and not _exited(pid):
+            os.kill(pid, signal.SIGKILL)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,8 @@ from cafe.config.models import CafeConfig
 from cafe.errors import ConfigError
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "curi_sim.yaml"
+STDIN = "-"
+"""The config path that means "read it from standard input"."""
 
 
 class _Loader(yaml.SafeLoader):
@@ -187,19 +190,30 @@ def config_from_dict(data: Any, source: str = "<dict>", base_dir: Path | None = 
 def load_config(path: str | Path | None = None, operator: str | Path | None = None) -> CafeConfig:
     """Read and validate a YAML config; raises `ConfigError` with a one-line message.
 
+    `path`: a YAML (or JSON) file; None: the shipped config; `-` (`STDIN`): standard input,
+    read to its end. `cafe serve` hands its exact config to the perception process that
+    way, so no file is left behind when the service is killed.
     `operator`: an operator profile file (`cafe calibrate --out`) that replaces the
     config's `operator` section.
     """
-    path = Path(path) if path is not None else DEFAULT_CONFIG
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"config error: cannot read {path}: {exc.strerror or exc}") from None
+    if path is not None and str(path) == STDIN:
+        name, base_dir = "<stdin>", Path.cwd()
+        try:
+            raw = sys.stdin.buffer.read()
+        except (OSError, AttributeError) as exc:  # AttributeError: no stdin at all (None)
+            raise ConfigError(f"config error: cannot read {name}: {exc}") from None
+    else:
+        file = Path(path) if path is not None else DEFAULT_CONFIG
+        name, base_dir = str(file), file.parent
+        try:
+            raw = file.read_bytes()
+        except OSError as exc:
+            raise ConfigError(f"config error: cannot read {file}: {exc.strerror or exc}") from None
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(
-            f"config error in {path}: not a UTF-8 text file (byte 0x{raw[exc.start]:02x} at "
+            f"config error in {name}: not a UTF-8 text file (byte 0x{raw[exc.start]:02x} at "
             f"offset {exc.start}); expected a YAML file"
         ) from None
     try:
@@ -208,10 +222,10 @@ def load_config(path: str | Path | None = None, operator: str | Path | None = No
         mark = getattr(exc, "problem_mark", None)
         where = f" line {mark.line + 1} column {mark.column + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"config error in {path}:{where}: invalid YAML: {problem}") from None
+        raise ConfigError(f"config error in {name}:{where}: invalid YAML: {problem}") from None
     except RecursionError:
-        raise ConfigError(f"config error in {path}: invalid YAML: nested too deeply") from None
-    cfg = config_from_dict(data, str(path), base_dir=path.parent)
+        raise ConfigError(f"config error in {name}: invalid YAML: nested too deeply") from None
+    cfg = config_from_dict(data, name, base_dir=base_dir)
     return cfg if operator is None else with_operator_profile(cfg, operator)
 
 

@@ -1,8 +1,9 @@
 """Start and stop the perception process from `cafe serve` (one place: `ViewProcess`).
 
-The child is `python -m cafe.perception` with the service's exact configuration (written
-to a temporary JSON file, so CLI overrides and test configs carry over and the child
-builds the same MuJoCo model), the service's bound PUB endpoint and the parent's pid (it
+The child is `python -m cafe.perception --config -` with the service's exact configuration
+as JSON on its standard input (so CLI overrides and test configs carry over and the child
+builds the same MuJoCo model; through a pipe, not a temporary file, so a service that is
+killed leaves nothing behind), the service's bound PUB endpoint and the parent's pid (it
 exits by itself if the service dies). Like every child of the service it stays in the
 service's session, ignores SIGINT and is stopped in order (`cafe.child_process`).
 Software OpenGL (Mesa llvmpipe) renders on the calling thread (`LP_NUM_THREADS=0`): the
@@ -14,9 +15,9 @@ from __future__ import annotations
 import json
 import os
 import sys
-import tempfile
 
 from cafe.child_process import ChildProcess
+from cafe.config.loader import STDIN
 from cafe.config.models import CafeConfig
 
 
@@ -37,7 +38,6 @@ class ViewProcess(ChildProcess):
         self.endpoint = endpoint
         self.extra_args = list(extra_args or [])
         """More arguments for `python -m cafe.perception` (e.g. `--record DIR`)."""
-        self._cfg_path: str | None = None
 
     @property
     def url(self) -> str:
@@ -46,22 +46,10 @@ class ViewProcess(ChildProcess):
         return f"http://{host}:{st.port}/"
 
     def start(self) -> None:
-        fd, path = tempfile.mkstemp(prefix="cafe-view-", suffix=".json")
-        with os.fdopen(fd, "w") as f:
-            json.dump(self.cfg.model_dump(mode="json"), f)
-        self._cfg_path = path
-        cmd = [sys.executable, "-m", "cafe.perception", "--config", path]
+        cmd = [sys.executable, "-m", "cafe.perception", "--config", STDIN]
         cmd += ["--zmq", self.endpoint, "--parent-pid", str(os.getpid())]
         cmd += ["--nice", str(self.cfg.vis.stream.nice), *self.extra_args]
         env = dict(os.environ)
         env.setdefault("MUJOCO_GL", "egl")
         env.setdefault("LP_NUM_THREADS", "0")
-        self.spawn(cmd, env)
-
-    def cleanup(self) -> None:
-        if self._cfg_path is not None:
-            try:
-                os.unlink(self._cfg_path)
-            except OSError:
-                pass
-            self._cfg_path = None
+        self.spawn(cmd, env, stdin=json.dumps(self.cfg.model_dump(mode="json")).encode())

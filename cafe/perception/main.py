@@ -131,7 +131,9 @@ async def _run(
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m cafe.perception", description=__doc__)
-    parser.add_argument("--config", default=None, help="YAML/JSON config (default: shipped)")
+    parser.add_argument(
+        "--config", default=None, help="YAML/JSON config (default: shipped; -: standard input)"
+    )
     parser.add_argument("--zmq", default=None, help="service PUB endpoint (default: config)")
     parser.add_argument("--parent-pid", type=int, default=None, help="exit when it exits")
     parser.add_argument(
