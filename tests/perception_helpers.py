@@ -49,6 +49,26 @@ def write_config(cfg, path, **sections) -> str:
     return str(path)
 
 
+def process_exited(pid: int) -> bool:
+    """Whether process `pid` has exited: gone, or a zombie (exited, not yet reaped: an
+    orphan's new parent may reap it late or never)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rpartition(")")[2].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+def wait_exited(pid: int, tries: int = 100) -> bool:
+    """Whether process `pid` exits within `tries` checks 0.1 s apart (a guard, not a
+    measure: the result does not depend on how fast it exits)."""
+    for _ in range(tries):
+        if process_exited(pid):
+            return True
+        time.sleep(0.1)
+    return process_exited(pid)
+
+
 class Served:
     """`cafe serve` as a subprocess, exactly as a user runs it; stdout is collected."""
 

@@ -19,7 +19,7 @@ import pytest
 from cafe.io.controller import ControllerRaw, encode_controller
 from cafe.robot.cameras import CameraIntrinsics
 from cafe.vis.anchors import anchor_to_pixel
-from tests.perception_helpers import Served, gl_or_skip, write_config
+from tests.perception_helpers import Served, gl_or_skip, wait_exited, write_config
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
@@ -232,10 +232,7 @@ def test_demo_page_reports_the_lost_stream_when_the_service_stops(browser, demo)
         assert "lost" in page.inner_text("#banner").lower()
         _shot(page, "demo_stream_lost")
         assert "cafe: stopped (arms held)" in served.lines
-        with pytest.raises(ProcessLookupError):  # the perception process is gone too
-            for _ in range(100):
-                os.kill(view_pid, 0)
-                time.sleep(0.1)
+        assert wait_exited(view_pid), "the perception process outlived the service"
     finally:
         page.close()
 

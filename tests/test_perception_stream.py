@@ -221,9 +221,7 @@ async def test_the_perception_process_signals_once_its_page_is_served(cfg):
 async def test_cafe_serve_starts_the_view_and_stops_both_cleanly(cfg, tmp_path):
     """`cafe serve` as a user runs it: the banner names the page, the page and its script
     are served, SIGINT stops the service (exit 0) and the perception process with it."""
-    import os
-
-    from tests.perception_helpers import Served, write_config
+    from tests.perception_helpers import Served, wait_exited, write_config
 
     gl_or_skip()
     config = write_config(cfg, tmp_path / "serve.yaml")
@@ -243,25 +241,10 @@ async def test_cafe_serve_starts_the_view_and_stops_both_cleanly(cfg, tmp_path):
         code = served.stop()
         assert code == 0, f"exit code {code}; output:\n" + "\n".join(served.lines)
         assert "cafe: stopped (arms held)" in served.lines
-        for _ in range(100):  # reaped by the service; gone at once or very soon
-            try:
-                os.kill(pid, 0)
-            except ProcessLookupError:
-                break
-            await asyncio.sleep(0.1)
-        else:
-            raise AssertionError("the perception process outlived the service")
+        # Reaped by the service; gone at once or very soon.
+        assert wait_exited(pid), "the perception process outlived the service"
     finally:
         served.stop()
-
-
-def _exited(pid: int) -> bool:
-    """Whether process `pid` is gone or a zombie (an orphan's reaper may be slow or absent)."""
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().rpartition(")")[2].split()[0] == "Z"
-    except FileNotFoundError:
-        return True
 
 
 async def test_a_killed_service_leaves_no_file_and_its_view_exits_by_itself(cfg, tmp_path):
@@ -272,7 +255,7 @@ async def test_a_killed_service_leaves_no_file_and_its_view_exits_by_itself(cfg,
     import os
     import signal
 
-    from tests.perception_helpers import Served, write_config
+    from tests.perception_helpers import Served, process_exited, wait_exited, write_config
 
     gl_or_skip()
     config = write_config(cfg, tmp_path / "serve.yaml")
@@ -287,14 +270,10 @@ async def test_a_killed_service_leaves_no_file_and_its_view_exits_by_itself(cfg,
         served.wait_line(r"cafe view: http://")
         os.kill(served.proc.pid, signal.SIGKILL)
         assert served.proc.wait(30) == -signal.SIGKILL
-        for _ in range(300):  # it checks every 0.1 s; 30 s is only a guard
-            if _exited(pid):
-                break
-            await asyncio.sleep(0.1)
-        else:
-            raise AssertionError("the perception process outlived the killed service")
+        # It checks for its parent every 0.1 s; 30 s is only a guard.
+        assert wait_exited(pid, tries=300), "the perception process outlived the killed service"
         assert sorted(p.name for p in tmp.iterdir()) == []
     finally:
         served.stop()
-        if pid is not None and not _exited(pid):
+        if pid is not None and not process_exited(pid):
             os.kill(pid, signal.SIGKILL)
