@@ -129,20 +129,3 @@ def cpu_name(text: str | None = None) -> str:
     if "hypervisor" in fields.get("flags", "").split():
         extra.append("VM")
     return f"{name} ({ident}" + (f", {'; '.join(extra)}" if extra else "") + ")"
-
-
-CONNTRACK_BUCKETS = Path("/proc/sys/net/netfilter/nf_conntrack_buckets")
-
-
-def conntrack_buckets(path: Path = CONNTRACK_BUCKETS) -> int | None:
-    """Size of netfilter's connection-tracking hash table; None without conntrack.
-
-    Its garbage collector (`gc_worker`, a kernel worker at normal priority) scans every
-    bucket about once a minute, up to 10 ms at once on one CPU, whether or not any
-    connection is tracked; a control loop without SCHED_FIFO on that CPU loses 2-4 ms
-    twice. On the 2-core Zen 5 VM: 9.5 ms every 61.44 s at 262 144 buckets, 0.56 ms at
-    16 384 (docs/benchmarks.md, "fourteenth pass"), so the benchmarks record it."""
-    try:
-        return int(path.read_text().split()[0])
-    except (OSError, ValueError, IndexError):
-        return None

@@ -19,7 +19,9 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from _host import conntrack_buckets, cpu_name  # bench/ is the script's folder
+from _host import cpu_name  # bench/ is the script's folder
+
+from cafe.service.kernel_work import conntrack_buckets
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -51,7 +53,7 @@ def percentiles(values, ps=(50, 95, 99)) -> dict[str, float]:
 def machine() -> dict:
     """The machine a benchmark ran on: the CPU as `_host.cpu_name` names it (model name,
     family/model/stepping, AMD generation, VM), cores, Python, the kernel, the size of its
-    connection-tracking table (`_host.conntrack_buckets`: its periodic scan preempts a
+    connection-tracking table (`cafe.service.kernel_work`: its periodic scan preempts a
     normal-priority loop), load at the start."""
     return {
         "cpu": cpu_name(),

@@ -124,20 +124,3 @@ def test_cpu_name_without_cpuinfo_falls_back_to_platform(monkeypatch, processor,
     monkeypatch.setattr(host.platform, "processor", lambda: processor)
     monkeypatch.setattr(host.platform, "machine", lambda: machine)
     assert host.cpu_name("") == expected
-
-
-@pytest.mark.parametrize(
-    "text, expected",
-    [
-        pytest.param("262144\n", 262144, id="the-vm-default"),
-        pytest.param("16384", 16384, id="tuned"),
-        pytest.param("", None, id="empty"),
-        pytest.param("many\n", None, id="not-a-number"),
-        pytest.param(None, None, id="no-conntrack"),
-    ],
-)
-def test_conntrack_buckets(tmp_path, text, expected):
-    path = tmp_path / "nf_conntrack_buckets"
-    if text is not None:
-        path.write_text(text)
-    assert host.conntrack_buckets(path) == expected

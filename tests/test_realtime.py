@@ -17,6 +17,7 @@ import yaml
 from cafe.config import DEFAULT_CONFIG
 from cafe.errors import ConfigError
 from cafe.robot import native_physics
+from cafe.service.kernel_work import conntrack_buckets, kernel_work_line
 from cafe.service.realtime import (
     CAP_IPC_LOCK,
     CAP_SYS_NICE,
@@ -181,6 +182,11 @@ def test_cafe_serve_prints_what_took_effect(tmp_path):
     lines = [ln for ln in res.stdout.splitlines() if ln.strip().startswith("realtime")]
     assert len(lines) == 1, res.stdout
     assert "SCHED_FIFO" in lines[0] and "memory lock" in lines[0] and "CPU pin on" in lines[0]
+    # Under SCHED_FIFO the conntrack collector cannot delay the loop, so it is not named;
+    # where SCHED_FIFO was refused it is, if this machine's table is larger than advised.
+    kernel = [ln.strip() for ln in res.stdout.splitlines() if ln.strip().startswith("kernel work")]
+    named = kernel_work_line(conntrack_buckets(), "SCHED_FIFO on" in lines[0])
+    assert kernel == ([] if named is None else [f"kernel work     {named}"]), res.stdout
     physics = [ln for ln in res.stdout.splitlines() if ln.strip().startswith("physics")]
     worker = (
         "native worker thread (no GIL)"

@@ -21,6 +21,7 @@ from cafe.config import config_from_dict
 from cafe.control import osqp_capi
 from cafe.io.controller import ControllerRaw
 from cafe.retarget.mapping import natural_target
+from cafe.service.kernel_work import conntrack_buckets, kernel_work_line
 from tests.service_helpers import loopback_config, running_service
 
 REST = {
@@ -329,6 +330,11 @@ def test_sigint_exits_zero(svc_cfg, tmp_path):
         held = osqp_capi.held_scaling_available() is None
         expected = "Ruiz scaling held from set-up" if held else "Ruiz scaling redone every tick"
         assert len(solver) == 1 and expected in solver[0], "".join(lines)
+        # Realtime is off here: the conntrack collector is named where this machine has a
+        # table larger than advised (262 144 buckets on the project's VMs), else nothing.
+        kernel = [line.strip() for line in lines if line.strip().startswith("kernel work")]
+        named = kernel_work_line(conntrack_buckets(), fifo_applied=False)
+        assert kernel == ([] if named is None else [f"kernel work     {named}"]), "".join(lines)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=20)
     finally:

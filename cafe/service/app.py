@@ -13,6 +13,7 @@ import sys
 from cafe.config import CafeConfig
 from cafe.config.network import check_network
 from cafe.errors import ConfigError
+from cafe.service.kernel_work import conntrack_buckets, kernel_work_line
 from cafe.service.realtime import RtStatus, apply_realtime, validate_cpu
 
 
@@ -95,7 +96,11 @@ async def _serve(
     rt = apply_realtime(cfg.service.realtime, cfg.service.rt_priority, cfg.service.cpu)
     print_banner(service, demo)
     print(f"  realtime        {rt.line()}", flush=True)
-    wake = service.choose_tick_wait(rt.scheduler.status is RtStatus.APPLIED)
+    fifo = rt.scheduler.status is RtStatus.APPLIED
+    kernel_work = kernel_work_line(conntrack_buckets(), fifo)
+    if kernel_work is not None:
+        print(f"  kernel work     {kernel_work}", flush=True)
+    wake = service.choose_tick_wait(fifo)
     print(f"  tick wait       {wake}", flush=True)
     if cfg.robot.backend == "mujoco":
         describe = getattr(service.hal, "describe", None)
