@@ -185,7 +185,9 @@ def test_cafe_serve_prints_what_took_effect(tmp_path):
     # Under SCHED_FIFO the conntrack collector cannot delay the loop, so it is not named;
     # where SCHED_FIFO was refused it is, if this machine's table is larger than advised.
     kernel = [ln.strip() for ln in res.stdout.splitlines() if ln.strip().startswith("kernel work")]
-    named = kernel_work_line(conntrack_buckets(), "SCHED_FIFO on" in lines[0])
+    named = kernel_work_line(
+        conntrack_buckets(), "SCHED_FIFO on" in lines[0], data["control"]["rate_hz"]
+    )
     assert kernel == ([] if named is None else [f"kernel work     {named}"]), res.stdout
     physics = [ln for ln in res.stdout.splitlines() if ln.strip().startswith("physics")]
     worker = (

@@ -308,6 +308,8 @@ def test_sigint_exits_zero(svc_cfg, tmp_path):
     path = tmp_path / "cfg.yaml"
     data = svc_cfg.model_dump(mode="json")
     data["service"]["status_period"] = 0.5
+    # The 1 kHz mode, end to end: the banner's conntrack advice follows control.rate_hz.
+    data["control"]["rate_hz"] = 1000.0
     path.write_text(yaml.safe_dump(data))
     proc = subprocess.Popen(
         [sys.executable, "-m", "cafe.cli", "serve", "--config", str(path), "--demo"],
@@ -331,9 +333,10 @@ def test_sigint_exits_zero(svc_cfg, tmp_path):
         expected = "Ruiz scaling held from set-up" if held else "Ruiz scaling redone every tick"
         assert len(solver) == 1 and expected in solver[0], "".join(lines)
         # Realtime is off here: the conntrack collector is named where this machine has a
-        # table larger than advised (262 144 buckets on the project's VMs), else nothing.
+        # table larger than advised at 1 kHz (8 192; 262 144 buckets on the project's VMs),
+        # else nothing.
         kernel = [line.strip() for line in lines if line.strip().startswith("kernel work")]
-        named = kernel_work_line(conntrack_buckets(), fifo_applied=False)
+        named = kernel_work_line(conntrack_buckets(), False, 1000.0)
         assert kernel == ([] if named is None else [f"kernel work     {named}"]), "".join(lines)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=20)

@@ -97,7 +97,7 @@ async def _serve(
     print_banner(service, demo)
     print(f"  realtime        {rt.line()}", flush=True)
     fifo = rt.scheduler.status is RtStatus.APPLIED
-    kernel_work = kernel_work_line(conntrack_buckets(), fifo)
+    kernel_work = kernel_work_line(conntrack_buckets(), fifo, cfg.control.rate_hz)
     if kernel_work is not None:
         print(f"  kernel work     {kernel_work}", flush=True)
     wake = service.choose_tick_wait(fifo)
