@@ -32,8 +32,8 @@ NS_PER_BUCKET = 36.0
 
 SCAN_SHARE = 0.5
 """Share of the control period [-] the collector's scan may take at once: a tick delayed
-by it still has the other half to run in (whole tick p99 0.6 ms at 500 Hz, the issue's
-target; 0.34-0.5 ms at 1 kHz on the Zen 5 VM)."""
+by it still has the other half to run in (the issue's target at 500 Hz: whole tick p99
+0.6 ms of 2 ms; at 1 kHz on the Zen 5 VM the whole tick took 0.27-0.37 ms p50 of 1 ms)."""
 
 MIN_ADVISED = 1024
 """The smallest table [buckets] ever advised (~0.04 ms to scan): below it the scan is
