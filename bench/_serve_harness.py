@@ -1,6 +1,7 @@
 """Shared plumbing of the benchmarks: the machine description and the JSON report (every
-bench), and for the black-box ones (`faults.py`, `soak.py`) a real `cafe serve` subprocess
-on free loopback ports, driven and observed only through its wire protocols.
+bench), and for the black-box ones (`faults.py`, `soak.py`, `targets.py`) a real `cafe
+serve` subprocess on free loopback ports, driven and observed only through its wire
+protocols and what it prints (`parse_serve`).
 
 Nothing here imports the service: the benchmarks see what a client would see.
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import socket
 import subprocess
 import sys
@@ -71,6 +73,44 @@ def cafe_command() -> list[str]:
     if script.exists():
         return [str(script)]
     return [sys.executable, "-c", "import sys; from cafe.cli import main; sys.exit(main())"]
+
+
+_STATUS = re.compile(r"^\[cafe\] t=\s*([\d.]+)s rate=\s*([\d.]+)Hz .*?missed=(\d+) fallbacks=(\d+)")
+_LATE = re.compile(r"^cafe: (\d+) ticks more than \d+ us late(?:, (\d+) missed)?")
+_REALTIME = re.compile(r"^\s+realtime\s+(.+)$")
+
+
+def parse_serve(text: str) -> dict:
+    """What `cafe serve` printed: its last status line (time, rate, missed ticks,
+    QP fallbacks), its exit line on late ticks (the counts, and `late_line`: the whole line
+    with the causes) and its banner's `realtime` line (what took effect; None if absent).
+    Raises ValueError naming what is missing (a crashed or interrupted run)."""
+    status = late = realtime = None
+    for line in text.splitlines():
+        m = _REALTIME.match(line)
+        if m and realtime is None:
+            realtime = m.group(1).strip()
+        m = _STATUS.match(line)
+        if m:
+            status = m
+        m = _LATE.match(line)
+        if m:
+            late = m
+    if status is None:
+        raise ValueError("no '[cafe] t=... missed=... fallbacks=...' status line in the output")
+    if late is None:
+        raise ValueError("no 'cafe: N ticks more than ... us late' line (did it stop cleanly?)")
+    return {
+        "t_s": float(status.group(1)),
+        "rate_hz": float(status.group(2)),
+        "missed_ticks": int(status.group(3)),
+        "qp_fallbacks": int(status.group(4)),
+        "late_ticks": int(late.group(1)),
+        "late_missed": int(late.group(2) or 0),
+        "stopped_cleanly": "cafe: stopped (arms held)" in text,
+        "realtime": realtime,
+        "late_line": late.string.strip(),
+    }
 
 
 def write_report(result: dict, path: str | None) -> None:
@@ -135,7 +175,9 @@ class Server:
         raise RuntimeError(f"no state message within {timeout} s:\n{self.log()}")
 
     def log(self) -> str:
-        self._log.flush()
+        """What `cafe serve` printed so far (all of it once stopped)."""
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text()
 
     def stop(self, timeout: float = 10.0) -> int:

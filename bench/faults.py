@@ -13,14 +13,23 @@ through its wire protocols, as a misbehaving rig would drive it:
 - `stall`: the service is stopped with SIGSTOP for 0.5 s and continued (the operator keeps
   sending meanwhile).
 
-Per phase it reports missed ticks (of the ticks due), whether an arm went to `hold`, the
-operator's datagrams accepted (Δpose_ok / datagrams sent), the worst input age, and over
-the whole run the largest target step per control tick relative to the speed limit
-(`max_linear_speed · period`, `max_angular_speed · period`), measured between consecutive
-`state` messages as |Δp| / (v_max · T · ticks executed in between).
+A flood phase is the flood's own span (its process reports the times of its first and
+last datagram); the ~1 s its process takes to start (Python, numpy and cafe imported, on
+a core the service shares) is the phase `start_<flood>` before it, and the phase after
+it starts when the flood ends. Per phase it reports missed ticks (of the ticks due),
+whether an arm went to `hold`, the operator's datagrams accepted (Δpose_ok / pose
+datagrams sent over the same span: the send count is read as each `state` message is
+received), the worst input age, and over the whole run the largest target step per
+control tick relative to the speed limit (`max_linear_speed · period`,
+`max_angular_speed · period`), measured between consecutive `state` messages as |Δp| /
+(v_max · T · ticks executed in between). The service's own account ends the report: its
+`realtime` line and its late ticks by cause over the whole run (`preempted`: another
+process took the loop's CPU, here the bench's own; `loop_work`: the intake itself).
+`--realtime` runs it with `service.realtime: true`.
 Targets (issue #16): ≤ 0.1 % missed, no hold, ≥ 95 % accepted, step ratio ≤ 1.
 
     python bench/faults.py --json bench/results/faults.json
+    python bench/faults.py --realtime           # SCHED_FIFO, where permitted
 """
 
 from __future__ import annotations
@@ -39,7 +48,15 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _serve_harness import Server, StateSubscriber, free_udp_port, machine, write_report  # noqa: E402
+import _host  # noqa: E402
+from _serve_harness import (  # noqa: E402
+    Server,
+    StateSubscriber,
+    free_udp_port,
+    machine,
+    parse_serve,
+    write_report,
+)
 
 FLOOD_RATE = 20_000.0
 """Datagrams per second of each flood."""
@@ -79,7 +96,11 @@ def operator_main(src_port: int, pose_port: int, ctrl_port: int, t0, sent, stop)
 
 
 # ----------------------------------------------------------------------------- floods
-def flood_main(kind: str, pose_port: int, src_port: int, t0: float, duration: float) -> None:
+def flood_main(kind: str, pose_port: int, src_port: int, t0: float, duration: float, span) -> None:
+    """Floods the pose port for `duration` [s]; writes into `span` (2 shared doubles) the
+    `time.perf_counter()` of its first and last datagram, so that the bench measures the
+    flood itself and not the ~1 s this process takes to start (perf_counter is
+    CLOCK_MONOTONIC, the same in every process)."""
     from cafe.io.mvn import encode_mvn_pose
     from cafe.service.demo import mvn_segments
 
@@ -97,7 +118,8 @@ def flood_main(kind: str, pose_port: int, src_port: int, t0: float, duration: fl
             for character in range(1, 8):
                 pool += encode_mvn_pose(1000 + character, 5000, segs, character_id=character)
     period = BURST / FLOOD_RATE
-    t_end = time.perf_counter() + duration
+    span[0] = time.perf_counter()
+    t_end = span[0] + duration
     k = 0
     next_burst = time.perf_counter()
     while time.perf_counter() < t_end:
@@ -116,6 +138,7 @@ def flood_main(kind: str, pose_port: int, src_port: int, t0: float, duration: fl
         delay = next_burst - time.perf_counter()
         if delay > 0:
             time.sleep(delay)
+    span[1] = time.perf_counter()
     sock.close()
 
 
@@ -126,11 +149,12 @@ def _angle(q1, q2) -> float:
 
 
 def step_ratios(msgs, period: float, v_lin: float, v_ang: float) -> tuple[float, float]:
-    """Largest |Δtarget| / (v_max · T · ticks executed) between consecutive messages
-    (intervals with a watchdog hold excluded where the service reports them: a hold puts
-    the target on the measured pose, which commands no motion)."""
+    """Largest |Δtarget| / (v_max · T · ticks executed) between consecutive state messages
+    (`msgs`: tuples that end with one, as `records`; intervals with a watchdog hold excluded
+    where the service reports them: a hold puts the target on the measured pose, which
+    commands no motion)."""
     worst_lin = worst_ang = 0.0
-    for (_, a), (_, b) in zip(msgs, msgs[1:], strict=False):
+    for (*_, a), (*_, b) in zip(msgs, msgs[1:], strict=False):
         holds_a, holds_b = a["loop"].get("watchdog_holds"), b["loop"].get("watchdog_holds")
         if holds_a is not None and holds_b != holds_a:
             continue  # a watchdog hold put the target on the measured pose (no motion)
@@ -151,9 +175,21 @@ def step_ratios(msgs, period: float, v_lin: float, v_ang: float) -> tuple[float,
     return worst_lin, worst_ang
 
 
-def phase_summary(name, msgs, sent0, sent1, period) -> dict:
-    if len(msgs) < 2:
-        return {"phase": name, "messages": len(msgs)}
+def in_window(records: list, t0: float, t1: float) -> list:
+    """The records `(receive time [s], operator datagrams sent by then, state message)`
+    received in [t0, t1]."""
+    return [r for r in records if t0 <= r[0] <= t1]
+
+
+def phase_summary(name, records, period) -> dict:
+    """One phase from its records (`in_window`): the loop's and the intake's counters
+    between its first and last state message, and the operator's pose datagrams sent over
+    the same span (the send count read at each message's receipt), so that `accepted` is
+    the share of what was sent meanwhile (≈ 100 % when nothing is lost)."""
+    if len(records) < 2:
+        return {"phase": name, "messages": len(records)}
+    sent0, sent1 = records[0][1], records[-1][1]
+    msgs = [(t, m) for t, _, m in records]
     a, b = msgs[0][1], msgs[-1][1]
     dt = float(b["t"]) - float(a["t"])
     due = max(1, round(dt / period))
@@ -179,9 +215,21 @@ def phase_summary(name, msgs, sent0, sent1, period) -> dict:
     }
 
 
+def _serve_account(text: str) -> dict:
+    """The service's own account (`parse_serve`: its `realtime` line, the late ticks by
+    cause over the whole run), or the reason there is none."""
+    try:
+        return parse_serve(text)
+    except ValueError as exc:
+        return {"error": str(exc)}
+
+
 # ----------------------------------------------------------------------------- main
 def run(args) -> dict:
-    server = Server(demo=False, config=args.config, extra_args=args.serve_arg)
+    overrides = {"service": {"realtime": True}} if args.realtime else None
+    server = Server(
+        demo=False, config=args.config, config_overrides=overrides, extra_args=args.serve_arg
+    )
     sub = StateSubscriber(server.zmq_pub)
     ctx = mp.get_context("spawn")
     stop = ctx.Event()
@@ -202,53 +250,65 @@ def run(args) -> dict:
         )
         op.start()
         procs.append(op)
-        all_msgs: list = []
-        phases = []
+        records: list = []  # (receive time, operator datagrams sent, state message)
 
-        def collect(seconds: float) -> list:
-            msgs = []
-            t_end = time.perf_counter() + seconds
-            while time.perf_counter() < t_end:
+        def poll() -> None:
+            n = sent.value  # the send count as these messages are received (one poll)
+            records.extend((t, n, m) for t, m in sub.drain())
+
+        def collect(seconds: float) -> tuple[float, float]:
+            """Poll for `seconds`; the span polled (perf_counter [s])."""
+            t_start = time.perf_counter()
+            while time.perf_counter() < t_start + seconds:
                 time.sleep(0.02)
-                msgs += sub.drain()
-            all_msgs.extend(msgs)
-            return msgs
+                poll()
+            return t_start, time.perf_counter()
 
         collect(args.warmup)  # engage (1.5 s) and converge
+        host0 = _host.cpu_times()
         t0 = t0_shared.value
-        plan = [("baseline", None)]
+        phases = []
+        phases.append(phase_summary("baseline", in_window(records, *collect(args.settle)), period))
         for kind in ("flood_avatars", "flood_duplicates", "flood_garbage"):
-            plan += [(kind, kind), (f"after_{kind}", None)]
-        for name, kind in plan:
-            s0 = sent.value
-            flood = None
-            if kind is not None:
-                flood = ctx.Process(
-                    target=flood_main,
-                    args=(kind, server.pose_port, src_port, t0, args.seconds),
-                    daemon=True,
-                )
-                flood.start()
-                procs.append(flood)
-            msgs = collect(args.seconds if kind else args.settle)
-            if flood is not None:
-                flood.join(5)
-            phases.append(phase_summary(name, msgs, s0, sent.value, period))
+            span = ctx.Array("d", [math.nan, math.nan])
+            flood = ctx.Process(
+                target=flood_main,
+                args=(kind, server.pose_port, src_port, t0, args.seconds, span),
+                daemon=True,
+            )
+            t_spawn = time.perf_counter()
+            flood.start()
+            procs.append(flood)
+            give_up = time.perf_counter() + args.seconds + 60.0
+            while flood.exitcode is None and time.perf_counter() < give_up:
+                time.sleep(0.02)
+                poll()
+            if flood.exitcode != 0 or not math.isfinite(span[1]):
+                raise RuntimeError(f"{kind}: the flood process failed (exit {flood.exitcode})")
+            # The flood's own span; its process's start-up (~1 s of a core: Python, numpy
+            # and cafe imported) is reported apart, as what this bench costs the machine.
+            start = in_window(records, t_spawn, span[0])
+            phases.append(phase_summary(f"start_{kind}", start, period))
+            phases.append(phase_summary(kind, in_window(records, span[0], span[1]), period))
+            t_end = collect(args.settle)[1]
+            after = in_window(records, span[1], t_end)
+            phases.append(phase_summary(f"after_{kind}", after, period))
 
         # The stall: SIGSTOP the service for 0.5 s while the operator goes on.
-        s0 = sent.value
-        msgs = collect(0.3)
+        t_start = collect(0.3)[0]
         os.kill(server.pid, signal.SIGSTOP)
-        msgs += collect(args.stall)
+        collect(args.stall)
         os.kill(server.pid, signal.SIGCONT)
-        msgs += collect(args.settle + 1.0)
-        stall = phase_summary("stall", msgs, s0, sent.value, period)
+        t_end = collect(args.settle + 1.0)[1]
+        msgs = in_window(records, t_start, t_end)
+        stall = phase_summary("stall", msgs, period)
         stall["stall_s"] = args.stall
         stall["step_ratio_linear"], stall["step_ratio_angular"] = step_ratios(
             msgs, period, v_lin, v_ang
         )
         phases.append(stall)
-        lin, ang = step_ratios(all_msgs, period, v_lin, v_ang)
+        lin, ang = step_ratios(records, period, v_lin, v_ang)
+        host = _host.host_share(host0, _host.cpu_times())
     finally:
         stop.set()
         for p in procs:
@@ -263,6 +323,8 @@ def run(args) -> dict:
         "step_ratio_angular": ang,
         "flood_rate_per_s": FLOOD_RATE,
         "service_exit_code": rc,
+        "serve": _serve_account(server.log()),
+        "host": host,
         "serve_command": " ".join(server.cmd),
     }
 
@@ -293,6 +355,13 @@ def print_table(r: dict) -> None:
                 f"  after the {p['stall_s']:.1f} s stall: linear {p['step_ratio_linear']:.3f}, "
                 f"angular {p['step_ratio_angular']:.3f}"
             )
+    print(f"  {_host.describe(r['host'])}")
+    serve = r.get("serve", {})
+    if "error" in serve:
+        print(f"  the service's account: none ({serve['error']})")
+    elif serve:
+        print(f"  realtime: {serve['realtime']}")
+        print(f"  the service, whole run: {serve['late_line']}")
 
 
 def main(argv=None) -> int:
@@ -302,6 +371,9 @@ def main(argv=None) -> int:
     parser.add_argument("--stall", type=float, default=0.5, help="SIGSTOP length [s]")
     parser.add_argument("--warmup", type=float, default=6.0, help="engage and converge [s]")
     parser.add_argument("--config", default=None)
+    parser.add_argument(
+        "--realtime", action="store_true", help="service.realtime: true (SCHED_FIFO, mlockall)"
+    )
     parser.add_argument(
         "--serve-arg", action="append", default=[], help="extra `cafe serve` argument"
     )

@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import subprocess
 import sys
 import tempfile
@@ -54,7 +53,7 @@ from pathlib import Path
 
 import _host  # bench/ is the script's folder
 import yaml
-from _serve_harness import machine, write_report
+from _serve_harness import machine, parse_serve, write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -157,44 +156,6 @@ def judge_loop(name: str, result: dict, full_length: bool) -> list[Row]:
             row("tick lateness p99 at 1 kHz", _p99(result, "lateness_us"), 50, "us"),
         ]
     raise ValueError(f"not a loop run: {name!r}; expected one of {RUNS}")
-
-
-_STATUS = re.compile(r"^\[cafe\] t=\s*([\d.]+)s rate=\s*([\d.]+)Hz .*?missed=(\d+) fallbacks=(\d+)")
-_LATE = re.compile(r"^cafe: (\d+) ticks more than \d+ us late(?:, (\d+) missed)?")
-_REALTIME = re.compile(r"^\s+realtime\s+(.+)$")
-
-
-def parse_serve(text: str) -> dict:
-    """What `cafe serve --demo` printed: its last status line (time, rate, missed ticks,
-    QP fallbacks), its exit line on late ticks (the counts, and `late_line`: the whole line
-    with the causes) and its banner's `realtime` line (what took effect; None if absent).
-    Raises ValueError naming what is missing (a crashed or interrupted run)."""
-    status = late = realtime = None
-    for line in text.splitlines():
-        m = _REALTIME.match(line)
-        if m and realtime is None:
-            realtime = m.group(1).strip()
-        m = _STATUS.match(line)
-        if m:
-            status = m
-        m = _LATE.match(line)
-        if m:
-            late = m
-    if status is None:
-        raise ValueError("no '[cafe] t=... missed=... fallbacks=...' status line in the output")
-    if late is None:
-        raise ValueError("no 'cafe: N ticks more than ... us late' line (did it stop cleanly?)")
-    return {
-        "t_s": float(status.group(1)),
-        "rate_hz": float(status.group(2)),
-        "missed_ticks": int(status.group(3)),
-        "qp_fallbacks": int(status.group(4)),
-        "late_ticks": int(late.group(1)),
-        "late_missed": int(late.group(2) or 0),
-        "stopped_cleanly": "cafe: stopped (arms held)" in text,
-        "realtime": realtime,
-        "late_line": late.string.strip(),
-    }
 
 
 def judge_demo(
