@@ -1,7 +1,7 @@
 """Shared plumbing of the benchmarks: the machine description and the JSON report (every
-bench), and for the black-box ones (`faults.py`, `soak.py`, `targets.py`) a real `cafe
-serve` subprocess on free loopback ports, driven and observed only through its wire
-protocols and what it prints (`parse_serve`).
+bench), for the black-box ones (`faults.py`, `soak.py`) a real `cafe serve` subprocess
+on free loopback ports, driven and observed only through its wire protocols, and the
+reading of what `cafe serve` prints (`parse_serve`: `faults.py`, `targets.py`).
 
 Nothing here imports the service: the benchmarks see what a client would see.
 """
