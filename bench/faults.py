@@ -189,15 +189,15 @@ def phase_summary(name, records, period) -> dict:
     if len(records) < 2:
         return {"phase": name, "messages": len(records)}
     sent0, sent1 = records[0][1], records[-1][1]
-    msgs = [(t, m) for t, _, m in records]
-    a, b = msgs[0][1], msgs[-1][1]
+    msgs = [m for *_, m in records]
+    a, b = msgs[0], msgs[-1]
     dt = float(b["t"]) - float(a["t"])
     due = max(1, round(dt / period))
     missed = int(b["loop"]["missed_ticks"]) - int(a["loop"]["missed_ticks"])
     counters = {k: int(b["counters"][k]) - int(a["counters"].get(k, 0)) for k in b["counters"]}
     sent = max(1, sent1 - sent0)
-    modes = {m["arms"][s]["mode"] for _, m in msgs for s in ("left", "right")}
-    ages = [float(m["arms"][s]["input_age_ms"]) for _, m in msgs for s in ("left", "right")]
+    modes = {m["arms"][s]["mode"] for m in msgs for s in ("left", "right")}
+    ages = [float(m["arms"][s]["input_age_ms"]) for m in msgs for s in ("left", "right")]
     return {
         "phase": name,
         "seconds": dt,

@@ -34,17 +34,17 @@ def state(t, ticks, missed, pose_ok, ignored=0, mode="natural", age=8.0, p=(0.0,
     }
 
 
-def steady_records(t0=0.0, seconds=3.0, rate=30.0, pose_hz=60.0, sent_at_t0=0, missed_every=0):
+def steady_records(seconds=3.0, rate=30.0, pose_hz=60.0, missed_every=0):
     """Records (receive time, operator datagrams sent, state) of a service that accepts
     every pose datagram the operator sends, 1 ms after it is sent."""
     out = []
     n = int(seconds * rate) + 1
     missed = 0
     for k in range(n):
-        t = t0 + k / rate
+        t = k / rate
         if missed_every and k and k % missed_every == 0:
             missed += 1
-        sent = sent_at_t0 + int(round((t - t0) * pose_hz))
+        sent = int(round(t * pose_hz))
         out.append((t + 0.001, sent, state(t, round(t / PERIOD) - missed, missed, sent)))
     return out
 
