@@ -256,10 +256,11 @@ def run(args) -> dict:
             n = sent.value  # the send count as these messages are received (one poll)
             records.extend((t, n, m) for t, m in sub.drain())
 
-        def collect(seconds: float) -> tuple[float, float]:
-            """Poll for `seconds`; the span polled (perf_counter [s])."""
+        def collect(seconds: float, done=None) -> tuple[float, float]:
+            """Poll for `seconds`, or until `done()` is true; the span polled (perf_counter
+            [s])."""
             t_start = time.perf_counter()
-            while time.perf_counter() < t_start + seconds:
+            while time.perf_counter() < t_start + seconds and not (done and done()):
                 time.sleep(0.02)
                 poll()
             return t_start, time.perf_counter()
@@ -279,10 +280,7 @@ def run(args) -> dict:
             t_spawn = time.perf_counter()
             flood.start()
             procs.append(flood)
-            give_up = time.perf_counter() + args.seconds + 60.0
-            while flood.exitcode is None and time.perf_counter() < give_up:
-                time.sleep(0.02)
-                poll()
+            collect(args.seconds + 60.0, done=lambda f=flood: f.exitcode is not None)
             if flood.exitcode != 0 or not math.isfinite(span[1]):
                 raise RuntimeError(f"{kind}: the flood process failed (exit {flood.exitcode})")
             # The flood's own span; its process's start-up (~1 s of a core: Python, numpy
@@ -300,11 +298,11 @@ def run(args) -> dict:
         collect(args.stall)
         os.kill(server.pid, signal.SIGCONT)
         t_end = collect(args.settle + 1.0)[1]
-        msgs = in_window(records, t_start, t_end)
-        stall = phase_summary("stall", msgs, period)
+        stall_records = in_window(records, t_start, t_end)
+        stall = phase_summary("stall", stall_records, period)
         stall["stall_s"] = args.stall
         stall["step_ratio_linear"], stall["step_ratio_angular"] = step_ratios(
-            msgs, period, v_lin, v_ang
+            stall_records, period, v_lin, v_ang
         )
         phases.append(stall)
         lin, ang = step_ratios(records, period, v_lin, v_ang)
